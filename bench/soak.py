@@ -30,7 +30,9 @@ Figures (the last line printed, one JSON object):
 - ``responses_5xx``: HTTP answers >= 500 to every request the soak made;
   ``requests_without_answer``: requests that got none (timeout, connection dropped).
 - ``faults_injected``, ``faults_alarmed`` (accounted for; must equal injected),
-  ``faults_unaccounted`` (kind -> count), ``estops``.
+  ``faults_unaccounted`` (kind -> count), ``estops``; ``faults_moot``: catches left out
+  because the run commanded that arc less than ``MOOT_CATCH_DEG`` after them (it ended
+  first), which no gravity check can see.
 - ``event_loop_lag_ms_max``: the largest ``status.loop_lag_ms.recent_max`` after the warm-up
   (how late the daemon's loop woke; includes time the machine gave the process no CPU), and
   ``event_loop_busy_ms_max`` (``recent_busy_max``: the part the loop thread spent computing).
@@ -63,6 +65,10 @@ BUSY = {"homing", "moving", "sequence", "hold"}
 STOPPED = {"estop", "fault"}
 DEADLINES_S = {"imu_reset": 5.0, "imu_nack": 5.0, "catch": 5.0, "catch_rest": 60.0,
                "driver_fault": 3.0, "switch_stuck": 3.0}
+# A caught carriage is a fault only once the motor has gone on without it: the model check
+# compares gravity directions against mismatch_angle_deg (20), so a catch followed by less
+# commanded travel than this is not counted (``faults_moot``).
+MOOT_CATCH_DEG = 30.0
 FAST_CONFIG = """
 [daemon]
 mismatch_time_s = 0.5
@@ -114,6 +120,7 @@ class Soak:
         self.transport_errors = 0
         self.injected: list[dict[str, Any]] = []
         self.estops = 0
+        self.moot = 0  # catches the run never moved against (see MOOT_CATCH_DEG)
         self.unsafe = 0
         self.sequences = 0
         self.lag_max = 0.0
@@ -247,8 +254,21 @@ class Soak:
             # so once this run ends (or pauses) the robot rests and the mismatch must show.
             mark = len(self.events)
             await self.call("POST", f"/sim/carriages/{arc}/catch")
+            caught_at = _theta(await self.get_status(), arc)
             await self.until("catch_rest", lambda s: s.get("mode") != "sequence" or
                              (s.get("sequence") or {}).get("state") == "paused")
+            travelled = abs(_theta(await self.get_status(), arc) - caught_at)
+            if travelled < MOOT_CATCH_DEG:
+                # The run asked that arc for too little travel after the catch (it ended, or
+                # that arc stayed put) for the gravity check to be bound to see it.
+                fault["moot"] = True
+                self.injected.remove(fault)
+                self.moot += 1
+                await self.call("POST", f"/sim/carriages/{arc}/free")
+                await self.call("POST", "/estop")
+                await self.call("POST", "/release")
+                await self.call("POST", "/reset")
+                return
             fault["ok"] = await self.until(kind, lambda s: any(
                 e.get("type") == "model_mismatch" for e in self.events[mark:]))
             await self.verdict(fault)
@@ -406,6 +426,7 @@ class Soak:
             "faults_alarmed": sum(1 for f in self.injected if f["ok"]),
             "faults_by_kind": by_kind,
             "faults_unaccounted": unaccounted,
+            "faults_moot": self.moot,
             "estops": self.estops,
             "unsafe_states": self.unsafe,
             "event_loop_lag_ms_max": round(self.lag_max, 1),
@@ -416,6 +437,10 @@ class Soak:
 
 def _imu(st: dict, arc: int) -> dict:
     return next((i for i in st.get("imus", []) if i.get("imu") == arc), {})
+
+
+def _theta(st: dict, arc: int) -> float:
+    return next((a.get("theta_deg", 0.0) for a in st.get("arcs", []) if a.get("arc") == arc), 0.0)
 
 
 def _alarm(st: dict) -> str | None:

@@ -226,6 +226,10 @@ class SimConfig(_Section):
     pins: Literal["mock", "gpiochip"] = Field(
         "mock", description="mock: gpiozero MockFactory and the recorded pulse backend; gpiochip: the "
         "robot's real gpiozero + lgpio path on a simulated /dev/gpiochip0 (needs a C compiler)")
+    imus: Literal["twin", "bus"] = Field(
+        "twin", description="twin: simulated BNO085s driven by the model; bus: the robot's own "
+        "readers on /dev/i2c-N ([[imus]] bus), as `serve --robot` would open them (a missing bus "
+        "shows as the imu_unavailable alarm)")
     seed: int = 0
     start_theta_deg: list[float] = Field(default_factory=lambda: [20.0, 35.0])
     switch_at_deg: float = Field(-2.0, le=0, ge=-20, description="true angle where a switch closes")

@@ -1,6 +1,6 @@
 """IMU health end to end: imu_lost pauses a closed-loop sequence and the counters survive a
-re-init. (A missing bus is tests/test_imu_unavailable.py: ``serve --robot`` on the simulated
-gpiochip runs the twin's IMUs, so the robot's IMU path is tested at the daemon level.)"""
+re-init; ``serve --robot`` with a missing /dev/i2c-N starts, says how to fix it, and moves.
+(The daemon-level cases of a missing, forbidden or empty bus are tests/test_imu_unavailable.py.)"""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import time
 
 import websockets
 
-from tests.e2e.conftest import TOKEN
+from tests.e2e.conftest import SHIM_PULSES, TOKEN, Robot
 
 
 async def _events_until(url: str, kind: str, timeout: float) -> list[dict]:
@@ -55,3 +55,50 @@ async def test_a_silent_imu_pauses_a_closed_loop_sequence_and_its_counters_survi
     robot.wait(lambda s: s["sequence"]["state"] == "running", timeout=5, what="resumed")
     assert robot.http.post("/stop").status_code == 200
     robot.wait_mode("idle")
+
+
+# The robot's own IMU readers ([sim] imus = "bus": SMBusI2C and the Adafruit driver) on a
+# bus that does not exist here, as on a Pi whose I2C was never enabled.
+MISSING_BUS = """
+[sim]
+imus = "bus"
+[[imus]]
+arc = 1
+address = 0x4A
+bus = 19
+max_backoff_s = 0.5
+[[imus]]
+arc = 2
+address = 0x4B
+bus = 19
+max_backoff_s = 0.5
+"""
+
+
+def test_serve_robot_with_a_missing_i2c_bus_stays_up_names_the_fix_and_moves(tmp_path):
+    """`serve --robot` on the simulated gpiochip whose /dev/i2c-19 does not exist: the process
+    starts (no smbus2 traceback, no restart loop), both IMUs carry the imu_unavailable alarm
+    with its fixes and keep retrying, and homing and an open-loop move still work."""
+    robot = Robot(tmp_path, SHIM_PULSES + MISSING_BUS, where="--robot")
+    try:
+        st = robot.status()
+        assert st["mode"] == "needs_homing"
+        for row in st["imus"]:
+            assert not row["healthy"] and row["samples"] == 0
+            assert row["alarm"]["code"] == "imu_unavailable"
+            assert "/dev/i2c-19 does not exist" in row["alarm"]["message"]
+            for fix in ("raspi-config", "dtparam=i2c_arm=on", "i2c group", "address jumper"):
+                assert fix in row["alarm"]["advice"]
+        errors = st["imus"][0]["errors"]
+        robot.wait(lambda s: s["imus"][0]["errors"] >= errors + 2, timeout=10, what="retries")
+        robot.home()
+        r = robot.http.post("/move", json={"theta1_deg": 60.0, "theta2_deg": 30.0})
+        assert r.status_code == 202, r.text
+        st = robot.wait(lambda s: s["mode"] == "idle" and not any(a["moving"] for a in s["arcs"]),
+                        timeout=20, what="the move's end")
+        assert [round(a["theta_deg"], 2) for a in st["arcs"]] == [60.0, 30.0]
+        assert st["alarm"] is None and robot.proc.poll() is None
+        assert robot.http.post("/sim/imus/1/fault", json={"kind": "reset"}).status_code == 404
+        assert "Traceback" not in robot.output()
+    finally:
+        robot.close()

@@ -83,6 +83,9 @@ def sim_router(daemon: Daemon) -> APIRouter:
     @r.post("/imus/{arc}/fault")
     async def imu_fault(arc: int, body: ImuFault) -> dict:
         chip = sim.chips.get(arc_of(arc))
+        if sim.cfg.sim.imus == "bus":
+            raise UnknownArc(f'arc {arc}\'s IMU is read from its I2C bus ([sim] imus = "bus"): '
+                             'there is no simulated chip to fault')
         if chip is None:
             raise UnknownArc(f"arc {arc} has no simulated I2C IMU")
         actions = {"reset": chip.spontaneous_reset, "nack": lambda: chip.nack(body.count),

@@ -166,6 +166,11 @@ def build_hardware(cfg: Config, *, sim: bool, realtime: bool = True) -> Hardware
         else:
             drives = build_sim_drives(cfg, realtime=realtime, retain=SIM_RECORD_CHUNKS)
         robot = SimRobot(cfg, drives)
+        if cfg.sim.imus == "bus":
+            from texplor_fw.drivers.imu.factory import build_robot_imus
+
+            imus, buses = build_robot_imus(cfg)
+            return Hardware(cfg, drives, imus, sim=robot, buses=buses)
         return Hardware(cfg, drives, robot.imu_sources(), sim=robot)
     from texplor_fw.drivers.imu.factory import build_robot_imus
     from texplor_fw.drivers.stepper.drives import build_robot_drives
