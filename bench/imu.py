@@ -11,6 +11,12 @@ All phases use ``[[imus]] poll_periods = 4`` and ``handoff_ms = 20`` (``budget_c
   CPU over the run, less what the replay chips' own reads cost (timed separately,
   ``replay_us_per_read`` x reads), per sample delivered. ``driver_gross_cpu_us_per_sample``
   keeps the replay's share in.
+  ``wakes_per_sample``: the readers' wake-ups (``polls_per_s`` per IMU) and the event
+  loop's (``handoffs_per_s``) per sample; ``wake_us``: what one wake-up of a thread that
+  does nothing else costs this machine; ``wake_share_us_per_sample`` = the two multiplied,
+  the part of the figure that is waking up rather than work.
+* ``work``: ``driver_work_us_per_sample``, the same driver code with no waiting at all (one
+  reader polled in a loop on a virtual clock, replay reads subtracted): the work itself.
 * ``loaded``: the same for ``--seconds`` beside a CPU-burning neighbour process (one
   ``while True: pass``): ``lost_samples`` (the driver's count: sequence gaps, the chip
   buffer overflowing while the reader waited), ``max_gap_ms`` between consecutive sample
@@ -34,7 +40,6 @@ import asyncio
 import json
 import math
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -46,6 +51,7 @@ sys.path.insert(0, str(REPO))
 from texplor_fw.config import Config  # noqa: E402
 from texplor_fw.drivers.imu.bno085 import Bno085Imu  # noqa: E402
 from texplor_fw.sim.fake_bno085 import FakeBno085  # noqa: E402
+from texplor_fw.sim.child import free_port, stop  # noqa: E402
 from texplor_fw.sim.fake_bus import FakeI2CBus  # noqa: E402
 from texplor_fw.sim.replay_bus import ReplayBno085, clock_truth, record  # noqa: E402
 
@@ -89,6 +95,79 @@ def replay_us_per_read(recording) -> float:
     return (time.process_time() - t0) / n * 1e6
 
 
+class _VClock:
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def work_us_per_sample(cfg: Config, recording, seconds: float = 4.0, repeats: int = 5) -> float:
+    """The driver path's own work per sample with no waiting at all: one Bno085Imu on a
+    replay chip, both on a virtual clock that jumps to each poll's scheduled time, polled in
+    this thread (so no thread wakes up and no event loop is woken); median of ``repeats``."""
+    clock = _VClock()
+    chip = ReplayBno085(cfg.imus[0].address, recording, clock=clock)
+    imu = Bno085Imu(cfg.imus[0], FakeI2CBus([chip]), clock=clock)
+    if not imu._connect():
+        raise SystemExit(f"the replay chip did not initialise: {imu.health()}")
+    scheduled = clock.t
+
+    def run(span: float) -> None:
+        nonlocal scheduled
+        end = clock.t + span
+        while clock.t < end:
+            clock.t = max(clock.t, scheduled)
+            scheduled = imu._poll(scheduled)
+
+    run(1.0)
+    figures = []
+    for _ in range(repeats):
+        n0, reads0, t0 = imu._tracker.samples, chip.reads, time.process_time()
+        run(seconds)
+        cpu = time.process_time() - t0
+        figures.append((cpu - (chip.reads - reads0) * replay_cost_s(recording)) /
+                       max(1, imu._tracker.samples - n0) * 1e6)
+        imu._pending.clear()
+    return round(sorted(figures)[len(figures) // 2], 1)
+
+
+_REPLAY_COST: dict[int, float] = {}
+
+
+def replay_cost_s(recording) -> float:
+    if id(recording) not in _REPLAY_COST:
+        _REPLAY_COST[id(recording)] = replay_us_per_read(recording) * 1e-6
+    return _REPLAY_COST[id(recording)]
+
+
+def wake_us(interval_s: float, seconds: float = 3.0) -> float:
+    """CPU per wake-up of a thread that only waits (the worker's StopFlag wait, at the
+    worker's interval): what each of the driver's wake-ups costs before it does any work."""
+    from texplor_fw.drivers.imu.base import StopFlag
+
+    stop, n = StopFlag(), 0
+
+    def sleeper() -> None:
+        nonlocal n
+        due = time.monotonic()
+        while not stop.is_set():
+            due += interval_s
+            stop.wait(max(0.0, due - time.monotonic()))
+            n += 1
+
+    import threading
+
+    thread = threading.Thread(target=sleeper)
+    t0 = time.process_time()
+    thread.start()
+    time.sleep(seconds)
+    stop.set()
+    thread.join()
+    return round((time.process_time() - t0) / max(1, n) * 1e6, 1)
+
+
 async def stream(cfg: Config, chips: list, seconds: float) -> dict:
     bus = FakeI2CBus(chips)
     imus = [Bno085Imu(c, bus) for c in cfg.imus]
@@ -104,10 +183,13 @@ async def stream(cfg: Config, chips: list, seconds: float) -> dict:
         g.clear()
     lost0 = [imu.health().lost_samples for imu in imus]
     reads0 = sum(c.reads for c in chips)
+    polls0, hub = sum(imu.polls for imu in imus), imus[0]._hub
+    deliveries0 = hub.deliveries
     cpu0, wall0 = time.process_time(), time.monotonic()
     await asyncio.sleep(seconds)
     cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
     reads = sum(c.reads for c in chips) - reads0
+    polls, deliveries = sum(imu.polls for imu in imus) - polls0, hub.deliveries - deliveries0
     snap = {n: list(g) for n, g in got.items()}
     health = [imu.health() for imu in imus]
     for imu in imus:
@@ -122,6 +204,9 @@ async def stream(cfg: Config, chips: list, seconds: float) -> dict:
             "lost_samples": [h.lost_samples - l0 for h, l0 in zip(health, lost0)],
             "bad_packets": [h.bad_packets for h in health],
             "stamp_err_ms": [round(pct(errs, q) * 1e3, 3) for q in (0.5, 0.99, 1.0)],
+            "polls_per_s": round(polls / wall / len(imus), 1),
+            "handoffs_per_s": round(deliveries / wall, 1),
+            "wakes_per_sample": round((polls + deliveries) / max(1, samples), 3),
             "gross_us_per_sample": round(cpu / max(1, samples) * 1e6, 1)}
 
 
@@ -154,12 +239,6 @@ def serve_replay(port: int, seconds: float) -> None:
     asyncio.run(serve(cfg, sim=True, host="127.0.0.1", port=port, token=TOKEN, log_level="warning"))
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _cpu_ticks(pid: int) -> int:
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
@@ -186,7 +265,7 @@ async def _clients(port: int, n: int, seconds: float) -> list[int]:
 def daemon_phase(seconds: float, clients: int = 4) -> dict:
     import httpx
 
-    port = _free_port()
+    port = free_port()
     env = {**os.environ, "TEXPLOR_TOKEN": TOKEN}
     proc = subprocess.Popen([sys.executable, __file__, "--serve-replay", str(port),
                              "--daemon-seconds", str(seconds + 60)], env=env,
@@ -215,11 +294,7 @@ def daemon_phase(seconds: float, clients: int = 4) -> dict:
                 "samples_per_client_per_s": [round(c / (w1 - w0), 1) for c in counts],
                 "imus_healthy": [i["healthy"] for i in status["imus"]]}
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop(proc)
 
 
 def main() -> None:
@@ -235,7 +310,10 @@ def main() -> None:
     cfg = budget_config()
     recording = record(args.seconds + 25.0)
     per_read = replay_us_per_read(recording)
+    work = work_us_per_sample(cfg, recording)
+    print("work:  ", work, flush=True)
     driver = driver_phase(cfg, recording, args.seconds, per_read)
+    woke = wake_us(cfg.imus[0].poll_periods / cfg.imus[0].rate_hz)
     print("driver:", json.dumps(driver), flush=True)
     burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:
@@ -253,6 +331,10 @@ def main() -> None:
         "seconds": args.seconds,
         "driver_cpu_us_per_sample": driver["net_us_per_sample"],
         "driver_gross_cpu_us_per_sample": driver["gross_us_per_sample"],
+        "driver_work_us_per_sample": work, "wake_us": woke,
+        "wakes_per_sample": driver["wakes_per_sample"], "polls_per_s": driver["polls_per_s"],
+        "handoffs_per_s": driver["handoffs_per_s"],
+        "wake_share_us_per_sample": round(driver["wakes_per_sample"] * woke, 1),
         "replay_us_per_read": round(per_read, 2), "reads_per_sample": driver["reads_per_sample"],
         "rate_hz": driver["rate_hz"], "lost_samples_unloaded": driver["lost_samples"],
         "max_gap_ms_unloaded": driver["max_gap_ms"], "stamp_err_ms_unloaded": driver["stamp_err_ms"],

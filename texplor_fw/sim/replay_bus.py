@@ -87,6 +87,47 @@ class ReplayBno085(FakeBno085):
         super()._set_feature(feature, interval_us)
         self.epoch = self.clock()
         self.index = 0
+        self._frame = None
+
+    _frame: bytes | None = None  # the transfer of the cargo being served (fast path)
+
+    def i2c_read(self, length: int) -> bytes:
+        """Streaming, with no fault or control packet pending: serve the recorded transfer
+        straight from memory (the figure is the driver's, so this costs ~1 us, not the fake's
+        ~5); anything else takes the fake's own path."""
+        if (self.epoch is None or self._control or self._current is not None or self._nacks
+                or self._garbles or self._bit_drops or self._stalled_until is not None
+                or self.i2c_timing):
+            return super().i2c_read(length)
+        self.reads += 1
+        self.bytes_moved += length
+        frame = self._frame
+        if frame is None:
+            frame = self._frame = self._due_frame()
+            if frame is None:
+                return bytes(length)
+        if length == 4:
+            return frame[:4]  # a header-only read consumes nothing
+        if length < len(frame):  # a part read: the fake's own continuation rules
+            self._current = _Packet(3, frame[3], frame[4:])
+            self._frame = None
+            return super().i2c_read(length)
+        self._frame = None
+        return frame + bytes(length - len(frame)) if length > len(frame) else frame
+
+    def _due_frame(self) -> bytes | None:
+        index, times = self.index, self._times
+        if index >= len(times) or times[index] > self.clock() - self.epoch:
+            return None
+        due = bisect.bisect_right(times, self.clock() - self.epoch, index)
+        if due - index > self.fifo_cargos:  # the host is too late: the oldest are gone
+            self.skipped += due - index - self.fifo_cargos
+            index = due - self.fifo_cargos
+        payload = self.recording[index][1]
+        self.intn_at = self.epoch + times[index]
+        self.index = index + 1
+        self.packets_made += 1
+        return struct.pack("<HBB", len(payload) + 4, 3, self._next_seq(3)) + payload
 
     def _produce(self, now: float) -> None:
         pass  # the recording was measured already

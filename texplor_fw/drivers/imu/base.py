@@ -20,7 +20,7 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from dataclasses import asdict, dataclass
-from typing import Callable
+from typing import Callable, NamedTuple
 
 log = logging.getLogger(__name__)
 
@@ -32,9 +32,9 @@ NAN3: Vec3 = (math.nan, math.nan, math.nan)
 RATE_WINDOW_S = 1.0
 
 
-@dataclass(frozen=True, slots=True)
-class ImuSample:
-    """One reading of one IMU.
+class ImuSample(NamedTuple):
+    """One reading of one IMU (a named tuple: 400 are made a second, and one is made in a
+    third of a frozen dataclass's time).
 
     ``imu`` is the arc number; ``t`` is on the ``time.monotonic()`` scale: for the BNO085
     the time the chip measured the sample (estimated from the chip's report timing, see
@@ -208,6 +208,7 @@ class _Handoff:
         self.scheduled = False
         self.last = -math.inf
         self.interval_s = math.inf
+        self.deliveries = 0  # loop wake-ups it asked for
 
     @classmethod
     def of(cls, loop: asyncio.AbstractEventLoop) -> "_Handoff":
@@ -243,9 +244,54 @@ class _Handoff:
         with self.lock:
             self.scheduled = False
             self.last = time.monotonic()
+            self.deliveries += 1
             sources = list(self.sources)
         for source in sources:
             source._deliver()
+
+
+class StopFlag:
+    """``threading.Event``'s set/clear/is_set/wait for a worker's stop signal, cheaper to
+    wait on: ``Event.wait`` builds a Condition wait (a fresh lock and a page of Python) on
+    every call, this is one lock acquire with a timeout. A reader waits ~100 times a second,
+    and on this VM each wake-up costs 100-150 us of CPU with Event.wait against ~100 with a
+    lock (bench/imu.py ``wake_us``).
+
+        >>> stop = StopFlag()
+        >>> stop.wait(0.001), stop.is_set()
+        (False, False)
+        >>> stop.set(); stop.wait(10.0)
+        True
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._lock.acquire()  # held while not set: waiters block on it
+        self._set = False
+        self._guard = threading.Lock()
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def set(self) -> None:
+        with self._guard:
+            if not self._set:
+                self._set = True
+                self._lock.release()
+
+    def clear(self) -> None:
+        with self._guard:
+            if self._set:
+                self._lock.acquire()
+                self._set = False
+
+    def wait(self, timeout: float | None = None) -> bool:
+        if self._set:
+            return True
+        if self._lock.acquire(timeout=-1 if timeout is None else max(0.0, timeout)):
+            self._lock.release()  # pass it on: every waiter wakes, and later waits return
+            return True
+        return self._set
 
 
 class ThreadedImuSource(ImuSource):
@@ -264,7 +310,7 @@ class ThreadedImuSource(ImuSource):
         self._name = name
         self._tracker = HealthTracker(imu, stall_timeout_s)
         self._listeners: list[Listener] = []
-        self._stop = threading.Event()
+        self._stop = StopFlag()
         self._thread: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._latest: ImuSample | None = None

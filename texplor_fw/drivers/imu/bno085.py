@@ -54,7 +54,7 @@ could be nearer, or until it is older than both periods, the polling interval an
 ``PAIR_WAIT_S`` (a report lost in the chip); the cargo order does not matter.
 
 Polling is phase-locked to the chip, reading ``poll_periods`` reports a poll: after a poll
-that found that many, the next is scheduled that many periods minus 2 % after this one's
+that found that many, the next is scheduled that many periods minus 0.25 % after this one's
 *scheduled* time, so the schedule creeps earlier until a poll finds fewer (it came before
 the newest cargo was formed); then polls retry an eighth of a period apart until the newest
 arrives, and lock there. So every poll's newest cargo is read within ~P/8 of its forming
@@ -98,7 +98,7 @@ BIT7_LOST_BASE = BASE_TIMESTAMP & 0x7F  # 0x7B
 
 MAX_PACKET = 2048            # a longer SHTP length field is a garbled read
 PACKETS_PER_POLL = 32        # bound one poll, so a babbling chip cannot starve close()
-LOCK_FACTOR = 0.98           # next poll after one that found data, in polling intervals
+LOCK_FACTOR = 0.98         # next poll after one that found data, in polling intervals
 RETRY_FACTOR = 0.125         # next poll after an empty one, in periods
 QUAT_NORM_TOLERANCE = 0.05   # |q| further from 1 than this is a garbled report
 FIRST_BACKOFF_S = 0.05
@@ -165,7 +165,8 @@ class ChipClock:
 
     def stamp(self, seq: int, bound: float) -> float:
         t = self.t
-        if t is None or bound - t > RESYNC_PERIODS * self.period:
+        period = self.period
+        if t is None or bound - t > RESYNC_PERIODS * period:
             self._resync(bound)
             self._begin_settle(t)
             self.t, self.seq = bound, seq
@@ -173,7 +174,6 @@ class ChipClock:
         self.resynced = False
         if self.settling:
             self.settling -= 1
-        period = self.period
         steps = (seq - self.seq) % 256 or 256
         self.seq = seq
         if steps > 1:
@@ -181,18 +181,19 @@ class ChipClock:
         if self._rephase:  # the hub restarted this sensor on the new period's grid
             self._rephase = 0
             self._begin_settle(t)
-            self.t = max(bound, t + 1e-6)
-            return self.t
+            self.t = t = bound if bound > t + 1e-6 else t + 1e-6
+            return t
         predicted = t + steps * period
-        slack = bound - predicted
-        if slack < 0:
-            correction = slack
-        else:
-            correction = min(slack, CREEP_FRACTION * period)
+        correction = bound - predicted  # the slack: above 0, creep up by at most a little
+        if correction > 0:
+            creep = CREEP_FRACTION * period
+            if correction > creep:
+                correction = creep
         if -period < correction < period:  # a garbled sequence number teaches nothing
             nominal = self.nominal
             period += PERIOD_GAIN * correction / steps
-            self.period = min(nominal * (1 + PERIOD_TOLERANCE), max(nominal * (1 - PERIOD_TOLERANCE), period))
+            low, high = nominal * (1 - PERIOD_TOLERANCE), nominal * (1 + PERIOD_TOLERANCE)
+            self.period = high if period > high else low if period < low else period
         t_new = predicted + correction
         # every bound in a block well above the estimate: the estimate is early, catch up
         margin = bound - t_new
@@ -259,6 +260,9 @@ class _Driver(BNO08X_I2C):
         self.granted_us: dict[int, int] = {}
         self._head = bytearray(4)
         super().__init__(*args, **kwargs)
+        # the streaming pump's bus object and address, looked up once
+        self._bus = self.bus_device_obj.i2c
+        self._address = self.bus_device_obj.device_address
 
     def _handle_control_report(self, report_id: int, report_bytes: bytearray) -> None:
         if report_id == GET_FEATURE_RESPONSE and len(report_bytes) >= 9:
@@ -278,10 +282,11 @@ class _Driver(BNO08X_I2C):
         Straight on the bus object (the driver's I2CDevice and Packet cost more than the
         transfer itself on the streaming path); the same two transfers the driver makes."""
         bus, address, head = self._bus, self._address, self._head
-        while not bus.try_lock():
+        try_lock, read = bus.try_lock, bus.readfrom_into
+        while not try_lock():
             pass
         try:
-            bus.readfrom_into(address, head)
+            read(address, head)
         finally:
             bus.unlock()
         self.header_time = self.clock()
@@ -292,10 +297,10 @@ class _Driver(BNO08X_I2C):
         if channel > 5 or length > MAX_PACKET:
             raise GarbledPacket(f"impossible SHTP header {bytes(head).hex()}")
         data = bytearray(length)
-        while not bus.try_lock():
+        while not try_lock():
             pass
         try:
-            bus.readfrom_into(address, data)
+            read(address, data)
         finally:
             bus.unlock()
         if data[:4] != head:
@@ -304,14 +309,6 @@ class _Driver(BNO08X_I2C):
             raise GarbledPacket("continuation of a packet whose start was lost")
         self._sequence_number[channel] = head[3]
         return channel, data
-
-    @property
-    def _bus(self):
-        return self.bus_device_obj.i2c
-
-    @property
-    def _address(self) -> int:
-        return self.bus_device_obj.device_address
 
     _head = None
 
@@ -354,11 +351,15 @@ class _Stream:
             best, best_d = item[1], d
         return best
 
-    def covers(self, t: float) -> bool:
-        """True when no report still to come can be nearer to ``t`` than one already read
-        (or this kind has sent nothing yet, so there is nothing to wait for)."""
+    def covered_until(self) -> float:
+        """The latest time for which no report still to come can be nearer than one
+        already read (everything, while this kind has sent nothing: nothing to wait for)."""
         recent = self.recent
-        return not recent or (self._since is None and recent[-1][0] >= t - self.half_period)
+        if not recent:
+            return math.inf
+        if self._since is not None:  # the newest stamps are not settled yet
+            return -math.inf
+        return recent[-1][0] + self.half_period
 
 
 class Bno085Imu(ThreadedImuSource):
@@ -402,6 +403,7 @@ class Bno085Imu(ThreadedImuSource):
         self._fresh = 0     # orientation reports read in this poll
         self._catching = False  # the last poll came early: retrying for the newest cargo
         self._grants: dict[int, int] = {}  # periods granted while streaming, for the next poll
+        self.polls = 0  # times the worker woke to read the chip (bench/imu.py counts wakes)
 
     # -- the worker thread ---------------------------------------------------------------
     def _run(self) -> None:
@@ -486,6 +488,7 @@ class Bno085Imu(ThreadedImuSource):
 
     def _poll(self, scheduled: float) -> float:
         """Read what the chip has; returns when to poll next."""
+        self.polls += 1
         try:
             self._drain()
         except ChipReset as exc:
@@ -564,41 +567,40 @@ class Bno085Imu(ThreadedImuSource):
             i += size
 
     def _parse_reports(self, data: bytearray, t: float) -> None:
-        i, n = 4, len(data)
+        # One loop with everything in locals: this runs for every report the chip sends
+        # (600 a second per IMU), and on a Cortex-A53 each Python call counts.
+        n = len(data)
         if n > 4 and data[4] == BIT7_LOST_BASE:
             self._tracker.bad_packet("0x7B for 0xFB at the start of a sensor cargo (bit 7 lost): repaired")
             data[4] = BASE_TIMESTAMP
-        base = t
-        streams = self._streams
+        i, base = 4, t
+        sizes, orientation_id = REPORT_SIZE, self.orientation_id
+        accel, gyro = self._accel, self._gyro
+        vec3, int32 = _VEC3.unpack_from, _INT32.unpack_from
         while i < n:
             rid = data[i]
-            size = REPORT_SIZE.get(rid)
+            size = sizes.get(rid)
             if size is None or i + size > n:
                 self._tracker.bad_packet(f"unknown or cut report id 0x{rid:02x} at byte {i - 4}: rest of packet dropped")
                 return
             if rid == BASE_TIMESTAMP:  # the base: this many ticks before the interrupt
-                base = t - _INT32.unpack_from(data, i + 1)[0] * _TICK_S
+                base = t - int32(data, i + 1)[0] * _TICK_S
             elif rid == TIMESTAMP_REBASE:  # sh2.c: referenceDelta += timebase
-                base += _INT32.unpack_from(data, i + 1)[0] * _TICK_S
-            else:
-                stream = streams.get(rid)
-                if stream is not None:
-                    # report delay: status bits 7..2 are its high 6 bits, byte 3 the low 8
-                    bound = base + ((data[i + 2] >> 2) << 8 | data[i + 3]) * _TICK_S
-                    self._report(rid, stream, data, i, bound)
+                base += int32(data, i + 1)[0] * _TICK_S
+            elif rid == orientation_id or rid == BNO_REPORT_ACCELEROMETER or rid == BNO_REPORT_GYROSCOPE:
+                # report delay: status bits 7..2 are its high 6 bits, byte 3 the low 8
+                bound = base + ((data[i + 2] >> 2) << 8 | data[i + 3]) * _TICK_S
+                if rid == orientation_id:
+                    self._orientation(data, i, bound)
+                else:
+                    x, y, z = vec3(data, i + 4)
+                    if rid == BNO_REPORT_ACCELEROMETER:
+                        accel.add(data[i + 1], bound, (x * _Q8, y * _Q8, z * _Q8))
+                    else:
+                        gyro.add(data[i + 1], bound, (x * _Q9, y * _Q9, z * _Q9))
             i += size
 
-    def _report(self, rid: int, stream: _Stream, data: bytearray, i: int, bound: float) -> None:
-        if rid == BNO_REPORT_ACCELEROMETER:
-            x, y, z = _VEC3.unpack_from(data, i + 4)
-            stream.add(data[i + 1], bound, (x * _Q8, y * _Q8, z * _Q8))
-        elif rid == BNO_REPORT_GYROSCOPE:
-            x, y, z = _VEC3.unpack_from(data, i + 4)
-            stream.add(data[i + 1], bound, (x * _Q9, y * _Q9, z * _Q9))
-        else:
-            self._orientation(stream, data, i, bound)
-
-    def _orientation(self, stream: _Stream, data: bytearray, i: int, bound: float) -> None:
+    def _orientation(self, data: bytearray, i: int, bound: float) -> None:
         x, y, z, w = _QUAT.unpack_from(data, i + 4)
         w, x, y, z = w * _Q14, x * _Q14, y * _Q14, z * _Q14
         norm2 = w * w + x * x + y * y + z * z
@@ -607,14 +609,11 @@ class Bno085Imu(ThreadedImuSource):
             return
         seq = data[i + 1]
         self._fresh += 1
-        t = self._stamp(seq, bound)
-        if self._orient.clock.resynced:
+        clock = self._orient.clock
+        t = clock.stamp(seq, bound)  # when the chip measured it, in host monotonic time
+        if clock.resynced:
             self._settle_from = len(self._waiting)
         self._waiting.append([t, (w, x, y, z), False, seq, bound])
-
-    def _stamp(self, seq: int, bound: float) -> float:
-        """When the chip measured this orientation sample, in host monotonic time."""
-        return self._orient.clock.stamp(seq, bound)
 
     def _pair(self, final: bool = False) -> None:
         """Samples for the orientation reports whose nearest accel and gyro are known."""
@@ -630,11 +629,12 @@ class Bno085Imu(ThreadedImuSource):
         # past this, a report not yet read is lost or off: pair with what there is
         overdue = (self._clock() - 2 * (accel.half_period + gyro.half_period) - PAIR_WAIT_S
                    - self.poll_periods * self._orient.clock.period)
-        keep = []
+        covered = math.inf if final else min(accel.covered_until(), gyro.covered_until())
+        keep, batch = [], self._batch
         for item in waiting:
             t = item[0]
-            if final or t < overdue or (accel.covers(t) and gyro.covers(t)):
-                self._batch.append(ImuSample(imu, t, item[1], accel.nearest(t), gyro.nearest(t)))
+            if t <= covered or t < overdue:
+                batch.append(ImuSample(imu, t, item[1], accel.nearest(t), gyro.nearest(t)))
             else:
                 keep.append(item)
         self._waiting = keep

@@ -13,6 +13,7 @@ raises OSError), ``readfrom_into`` and ``writeto`` with ``start``/``end`` slices
 
 from __future__ import annotations
 
+import functools
 import threading
 
 from smbus2 import SMBus, i2c_msg
@@ -31,11 +32,14 @@ class BusLock:
 
     def __init__(self) -> None:
         self._lock = threading.Lock()
+        # bound C methods: two of each per packet, so no Python frame of their own
+        self.try_lock = functools.partial(self._lock.acquire, timeout=_LOCK_WAIT_S)
+        self.unlock = self._lock.release
 
-    def try_lock(self) -> bool:
+    def try_lock(self) -> bool:  # (replaced per instance in __init__)
         return self._lock.acquire(timeout=_LOCK_WAIT_S)
 
-    def unlock(self) -> None:
+    def unlock(self) -> None:  # (replaced per instance in __init__)
         self._lock.release()
 
 
