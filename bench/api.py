@@ -43,7 +43,6 @@ import json
 import os
 import random
 import shlex
-import socket
 import subprocess
 import sys
 import tempfile
@@ -56,6 +55,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from texplor_fw.client.api import ClientError, TexplorClient  # noqa: E402
+from texplor_fw.sim.child import free_port  # noqa: E402
 
 TOKEN = "benchtoken"
 WARMUP_S = 1.0
@@ -68,10 +68,7 @@ class BenchError(Exception):
 # -- daemon process -----------------------------------------------------------------------
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+_free_port = free_port  # (bench/record.py and bench/dashboard.py use it from here)
 
 
 def _daemon_command(port: int) -> list[str]:

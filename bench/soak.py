@@ -43,12 +43,9 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import ctypes
 import json
 import os
 import random
-import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -60,6 +57,10 @@ import httpx
 import websockets
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from texplor_fw.sim.child import die_with_parent, free_port, stop  # noqa: E402
+
 TOKEN = "soaktoken"
 BUSY = {"homing", "moving", "sequence", "hold"}
 STOPPED = {"estop", "fault"}
@@ -73,20 +74,6 @@ FAST_CONFIG = """
 [daemon]
 mismatch_time_s = 0.5
 """
-
-
-def _die_with_parent() -> None:
-    """In the daemon child: get SIGTERM if the soak dies (no orphan daemon left running)."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _rss_mb(pid: int) -> float:
@@ -453,7 +440,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=None)
     args = p.parse_args(argv)
     seed = args.seed if args.seed is not None else random.randrange(1 << 30)
-    port = _free_port()
+    port = free_port()
     with tempfile.TemporaryDirectory(prefix="soak") as tmp:
         cfg = Path(tmp) / "config.toml"
         cfg.write_text(FAST_CONFIG)
@@ -464,7 +451,7 @@ def main(argv: list[str] | None = None) -> int:
         proc = subprocess.Popen([sys.executable, "-m", "texplor_fw.cli", "serve", "--sim", "--config", str(cfg),
                                  "--port", str(port), "--log-level", "warning"],
                                 cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
-                                preexec_fn=_die_with_parent)
+                                preexec_fn=die_with_parent)
         try:
             url = f"http://127.0.0.1:{port}"
             _wait_up(url, proc)
@@ -473,11 +460,7 @@ def main(argv: list[str] | None = None) -> int:
         except Exception as exc:  # noqa: BLE001 - the bench reports, never hides, a failure
             result = {"error": f"{type(exc).__name__}: {exc}"}
         finally:
-            proc.terminate()
-            try:
-                proc.wait(10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+            stop(proc)
             log.seek(0)
             tail = log.read()[-2000:]
             log.close()

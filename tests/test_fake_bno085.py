@@ -10,7 +10,7 @@ from adafruit_bno08x.i2c import BNO08X_I2C
 
 import math
 
-from texplor_fw.sim.fake_bno085 import ADVERTISEMENT, PART_NUMBER, SENSOR_PHASE_S, FakeBno085, q_point
+from texplor_fw.sim.fake_bno085 import ADVERTISEMENT, PART_NUMBER, SENSOR_PHASE_S, FakeBno085
 from texplor_fw.sim.fake_bus import FakeI2CBus
 
 

@@ -12,8 +12,6 @@ from __future__ import annotations
 import asyncio
 import math
 import random
-import threading
-import time
 
 import pytest
 

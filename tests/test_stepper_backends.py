@@ -251,5 +251,4 @@ def test_the_fake_starts_a_wave_at_the_transmit_threads_next_tick():
         lg.tx_wave(h, 17, [lg.pulse(1, 1, 5), lg.pulse(0, 1, 5)])
         start = lg.waves[-1].start
         assert before <= start <= before + IDLE_TICK_S
-        k = (start - lg._thread_epoch) / IDLE_TICK_S
         time.sleep(0.003)

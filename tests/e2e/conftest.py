@@ -3,10 +3,7 @@ spoken to over real HTTP and WebSocket on 127.0.0.1."""
 
 from __future__ import annotations
 
-import ctypes
 import os
-import signal
-import socket
 import subprocess
 import sys
 import time
@@ -14,6 +11,8 @@ from pathlib import Path
 
 import httpx
 import pytest
+
+from texplor_fw.sim.child import die_with_parent, free_port, stop
 
 TOKEN = "e2e-token"
 
@@ -45,18 +44,8 @@ queue_waves = 9
 """
 
 
-def _die_with_parent() -> None:
-    """In the daemon child: get SIGTERM when the test process dies (no orphan daemons)."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+# (the names the e2e modules import)
+_die_with_parent, _free_port = die_with_parent, free_port
 
 
 def write_config(path: Path, extra: str = "") -> Path:
@@ -148,12 +137,7 @@ class Robot:
 
     def close(self) -> None:
         self.http.close()
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
+        stop(self.proc)
         self.log.close()
 
 

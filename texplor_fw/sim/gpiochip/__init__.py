@@ -87,8 +87,8 @@ class SimChip:
 
     def __init__(self):
         if not loaded():
-            raise ShimUnavailable(f"this process was not started on the gpiochip shim (set LD_PRELOAD "
-                                  f"from texplor_fw.sim.gpiochip.shim_env())")
+            raise ShimUnavailable("this process was not started on the gpiochip shim (set LD_PRELOAD "
+                                  "from texplor_fw.sim.gpiochip.shim_env())")
         lib = ctypes.CDLL(None)
         self._drive = lib.texplor_shim_drive
         self._drive.argtypes = [ctypes.c_int, ctypes.c_int]
