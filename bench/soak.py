@@ -22,7 +22,7 @@ Starts ``texplor-fw serve --sim`` on a free port and, for ``--seconds``:
 Figures (the last line printed, one JSON object):
 
 - ``rss_mb_start`` / ``rss_mb_end``: the daemon's resident memory (``/proc/PID/status``
-  VmRSS) after the warm-up (the first 10 % of the run, at least 10 s) and at the end;
+  VmRSS) after the warm-up (the first 10 % of the run, at least 12 s) and at the end;
   ``rss_growth_mb_per_hour``: least-squares slope of the 10 s samples after the warm-up.
 - ``imu_rate_min_hz``: the lowest per-IMU sample rate one steady client of
   ``/ws/imu`` saw over 10 s windows, leaving out windows in which that IMU had a fault
@@ -102,7 +102,8 @@ class Soak:
                                       headers={"Authorization": f"Bearer {TOKEN}"})
         self.t0 = time.monotonic()
         self.end = self.t0 + seconds
-        self.warm = self.t0 + max(10.0, 0.1 * seconds)
+        # past the daemon's start-up work: the loop-lag figures look back 10 s
+        self.warm = self.t0 + max(12.0, 0.1 * seconds)
         self.responses_5xx = 0
         self.transport_errors = 0
         self.injected: list[dict[str, Any]] = []

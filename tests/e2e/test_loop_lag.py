@@ -80,3 +80,29 @@ def test_a_run_that_would_fail_later_is_refused_before_the_202(shared_robot):
     assert r.status_code == 422 and "itself" in r.json()["detail"]
     st = shared_robot.status()
     assert st["mode"] == "idle" and st["alarm"] is None
+
+
+async def test_the_biggest_maps_and_previews_are_made_off_the_loop(robot):
+    """The 361 x 361 state maps and a 1000-cycle preview are computed and encoded in worker
+    threads: the loop's own busy lag stays under the bound while they are made (the map
+     and the preview held it 160 ms, built and encoded on the loop)."""
+    stop = asyncio.Event()
+    watch = asyncio.create_task(_watch(robot, stop))
+    await asyncio.sleep(1.0)
+    async with httpx.AsyncClient(base_url=robot.url + "/api/v1", timeout=60,
+                                 headers={"Authorization": f"Bearer {TOKEN}"}) as http:
+        big = await asyncio.gather(http.get("/model/map?n=361"), http.get("/model/state_map?n=361"),
+                                   http.get("/sequences/roll/preview?cycles=1000&start_theta1_deg=0&start_theta2_deg=0"))
+        for r in big:
+            assert r.status_code == 200, r.text
+        assert len(big[0].json()["states"]) == 361 and len(big[1].json()["states"]) == 361
+        assert len(big[2].json()["steps"]) == 4001
+        again = await http.get("/model/map?n=361")  # kept: the same bytes, not made again
+        assert again.content == big[0].content
+        await asyncio.sleep(0.2)
+        st = (await http.get("/status")).json()
+        stop.set()
+        health, gaps = await watch
+    print(f"health max {max(health):.0f} ms, gap max {max(gaps):.0f} ms, daemon lag {st['loop_lag_ms']}")
+    assert st["loop_lag_ms"]["recent_busy_max"] < BUSY_MS, st["loop_lag_ms"]
+    assert len(health) > 20 and max(health) < SEEN_MS, f"/health took up to {max(health):.0f} ms"

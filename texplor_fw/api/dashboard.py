@@ -10,15 +10,16 @@ The page itself needs no token to load; it asks for one and sends it on every re
 
 from __future__ import annotations
 
-from functools import lru_cache
+from collections import OrderedDict
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
 from fastapi import APIRouter, FastAPI, Query
-from fastapi.responses import FileResponse
+from fastapi.responses import FileResponse, Response
 from fastapi.staticfiles import StaticFiles
 
+from texplor_fw.api.offload import json_off_loop
 from texplor_fw.daemon.core import Daemon
 from texplor_fw.daemon.modes import TABLE, IllegalCommand, Mode, ModeMachine
 from texplor_fw.model.boundaries import boundary_curves
@@ -66,7 +67,22 @@ def mode_table() -> dict:
     return {"modes": [m.value for m in Mode], "commands": table}
 
 
-@lru_cache(maxsize=8)
+_MAPS: OrderedDict[tuple[int, int], bytes] = OrderedDict()
+_MAPS_KEPT = 8  # a 361 x 361 map is ~0.4 MB of JSON
+
+
+async def _state_map_response(model, n: int) -> Response:
+    """Computed and encoded off the loop (see api/offload.py), once per grid size."""
+    key = (id(model), n)
+    body = _MAPS.get(key)
+    if body is None:
+        body = (await json_off_loop(_state_map, model, n)).body
+        _MAPS[key] = body
+        while len(_MAPS) > _MAPS_KEPT:
+            _MAPS.popitem(last=False)
+    return Response(body, media_type="application/json")
+
+
 def _state_map(model, n: int) -> dict:
     t = np.linspace(0.0, 180.0, n)
     t1, t2 = np.meshgrid(t, t)  # rows: theta2, columns: theta1
@@ -87,7 +103,7 @@ def _routes(daemon: Daemon) -> APIRouter:
         ``states[i][j]`` is at theta2 = ``theta_deg[i]``, theta1 = ``theta_deg[j]``;
         ``boundaries`` are polylines of (theta1, theta2) points where the state changes.
         """
-        return _state_map(daemon.model, n)
+        return await _state_map_response(daemon.model, n)
 
     @r.get("/modes")
     async def modes() -> dict:

@@ -13,7 +13,6 @@ routes. A preview is the model's plan of the sequence, computed in a worker thre
 
 from __future__ import annotations
 
-import asyncio
 import json
 import math
 from typing import Annotated, Any
@@ -23,6 +22,7 @@ from fastapi import APIRouter, FastAPI, Header, Query, Request, status
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
+from texplor_fw.api.offload import json_off_loop
 from texplor_fw.daemon.core import BadRequest, Daemon
 from texplor_fw.daemon.gaits import GaitLibrary, SequenceConflict, parse_document
 from texplor_fw.daemon.modes import IllegalCommand
@@ -89,7 +89,7 @@ def sequence_router(daemon: Daemon) -> APIRouter:
         gait = parse_document(body.sequence)
         start = (body.start.theta1_deg, body.start.theta2_deg) if body.start else None
         plan = await daemon.plan(gait, gait.parse(body.params or {}), start)
-        return plan.to_dict()
+        return await json_off_loop(plan.to_dict)
 
     @r.get("/sequences/{name}")
     async def read(name: str) -> dict:
@@ -109,7 +109,7 @@ def sequence_router(daemon: Daemon) -> APIRouter:
         start = _start(query)
         params = {k: _query_value(v) for k, v in query.items() if k not in START_KEYS}
         plan = await daemon.plan(gait, gait.parse(params), start)
-        return plan.to_dict()
+        return await json_off_loop(plan.to_dict)
 
     @r.post("/goto", status_code=status.HTTP_202_ACCEPTED, tags=["motion"])
     async def goto(body: GotoRequest, session: Session = None) -> dict:
@@ -123,11 +123,14 @@ def sequence_router(daemon: Daemon) -> APIRouter:
     async def state_map(n: Annotated[int, Query(ge=11, le=361)] = 91) -> dict:
         """The lowest-energy state on an n x n grid of the (theta1, theta2) square (0: a
         corner or neutral) and the transition boundaries, for plots."""
-        t = np.linspace(0.0, 180.0, n)
-        t1, t2 = np.meshgrid(t, t)
-        states = await asyncio.to_thread(daemon.model.state_grid, t1, t2)
-        return {"theta_deg": t.round(4).tolist(), "states": states.astype(int).tolist(),
-                "boundaries": [c.round(4).tolist() for c in boundary_curves(daemon.model)]}
+        def grid() -> dict:
+            t = np.linspace(0.0, 180.0, n)
+            t1, t2 = np.meshgrid(t, t)
+            states = daemon.model.state_grid(t1, t2)
+            return {"theta_deg": t.round(4).tolist(), "states": states.astype(int).tolist(),
+                    "boundaries": [c.round(4).tolist() for c in boundary_curves(daemon.model)]}
+
+        return await json_off_loop(grid)
 
     return r
 
