@@ -6,7 +6,8 @@ Skipped off the robot by hil/conftest.py. Figures land in the hil report:
   ``lost_samples``, ``bad_packets`` (0x7B repairs among them), ``granted_rate_hz``, and
   ``driver_cpu_us_per_sample``: this process's CPU over the run per sample, the robot's
   figure for what bench/imu.py measures on the replay chips (here the real smbus2 transfers
-  are included, so it is the upper one).
+  are included, so it is the upper one), and ``wakes_per_sample`` (the readers' and the
+  event loop's wake-ups per sample, which bench/imu.py prices with ``wake_us``).
 * ``test_output_buffer_depth``: the chip's FIFO depth and INTN latency, not found in any
   source (the twin chose FIFO_BYTES = 2048 and REPORT_LATENCY_S = 1 ms,
   texplor_fw/sim/fake_bno085.py): the rotation vector at 200 Hz is left unread for 1 s,
@@ -37,9 +38,11 @@ async def _stream(cfg) -> tuple[dict, dict, float]:
             assert await imu.wait_ready(15.0), f"IMU {imu.imu} never streamed: {imu.health()}"
         for t in times.values():
             t.clear()
+        polls0, deliveries0 = sum(i.polls for i in imus), imus[0]._hub.deliveries
         start, cpu0 = time.monotonic(), time.process_time()
         await asyncio.sleep(RUN_S)
         wall, cpu = time.monotonic() - start, time.process_time() - cpu0
+        wakes = sum(i.polls for i in imus) - polls0 + imus[0]._hub.deliveries - deliveries0
         health = {imu.imu: imu.health().to_dict() for imu in imus}
         snap = {n: list(t) for n, t in times.items()}
     finally:
@@ -49,7 +52,7 @@ async def _stream(cfg) -> tuple[dict, dict, float]:
             bus.close()
     samples = sum(len(t) for t in snap.values())
     return ({n: (len(t) / wall, _max_gap_ms(t)) for n, t in snap.items()}, health,
-            cpu / max(1, samples) * 1e6)
+            cpu / max(1, samples) * 1e6, wakes / max(1, samples))
 
 
 def _max_gap_ms(times: list[float]) -> float:
@@ -57,7 +60,7 @@ def _max_gap_ms(times: list[float]) -> float:
 
 
 def test_imus_stream_at_rate(robot_config, hil_report):
-    figures, health, cpu_us = asyncio.run(_stream(robot_config))
+    figures, health, cpu_us, wakes = asyncio.run(_stream(robot_config))
     hil_report(
         rate_hz={n: round(r, 2) for n, (r, _) in figures.items()},
         max_gap_ms={n: round(g, 2) for n, (_, g) in figures.items()},
@@ -68,6 +71,7 @@ def test_imus_stream_at_rate(robot_config, hil_report):
         resets={n: h["resets"] for n, h in health.items()},
         last_error={n: h["last_error"] for n, h in health.items()},
         driver_cpu_us_per_sample=round(cpu_us, 1),
+        wakes_per_sample=round(wakes, 3),
     )
     for cfg in robot_config.imus:
         rate, gap = figures[cfg.arc]

@@ -147,3 +147,19 @@ async def test_every_command_with_a_speed_checks_the_configured_floor(daemon_wit
         result = call(daemon_with_floor)
         if inspect.isawaitable(result):  # a sequence run is planned before it is accepted
             await result
+
+
+async def test_a_step_speed_below_the_floor_is_refused_before_the_run(daemon_with_floor):
+    """A document's own per-step speed meets the same floor as a parameter (planning checks
+    it, so the run is refused before its 202, not by the motion layer halfway through)."""
+    from texplor_fw.daemon.gaits import SequenceError, parse_document
+
+    slow = parse_document({"name": "slow", "steps": [{"move": {"theta1_deg": 20}, "speed_deg_s": 1.5}]})
+    with pytest.raises(SequenceError, match=r"steps\[0\]\.speed_deg_s = 1\.5 is below the motors' "
+                                            r"min_speed_deg_s = 2 .*allowed from that up to 90"):
+        await daemon_with_floor.plan(slow, slow.parse({}), (0.0, 0.0))
+    fast = parse_document({"name": "fast", "steps": [{"move": {"theta1_deg": 20}, "speed_deg_s": 95}]})
+    with pytest.raises(SequenceError, match=r"is above the motors' max_speed_deg_s = 90: allowed from 2 up"):
+        await daemon_with_floor.plan(fast, fast.parse({}), (0.0, 0.0))
+    ok = parse_document({"name": "ok", "steps": [{"move": {"theta1_deg": 20}, "speed_deg_s": 2.0}]})
+    assert (await daemon_with_floor.plan(ok, ok.parse({}), (0.0, 0.0))).ops

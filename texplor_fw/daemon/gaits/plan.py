@@ -38,15 +38,22 @@ class Limits:
 
     max_speed_deg_s: dict[int, float]
     max_accel_deg_s2: dict[int, float]
+    min_speed_deg_s: dict[int, float] | None = None  # None: no floor
 
     @classmethod
     def from_config(cls, cfg) -> "Limits":
         return cls({m.arc: m.max_speed_deg_s for m in cfg.motors},
-                   {m.arc: m.max_accel_deg_s2 for m in cfg.motors})
+                   {m.arc: m.max_accel_deg_s2 for m in cfg.motors},
+                   {m.arc: m.min_speed_deg_s for m in cfg.motors})
 
     @property
     def top_speed(self) -> float:
         return min(self.max_speed_deg_s.values())
+
+    @property
+    def floor_speed(self) -> float:
+        """The slowest speed every motor can step at (its min_speed_deg_s), 0 without one."""
+        return max(self.min_speed_deg_s.values()) if self.min_speed_deg_s else 0.0
 
 
 @dataclass
@@ -369,9 +376,13 @@ class _Walker:
             v, label = float(self.params["speed_deg_s"]), "parameter 'speed_deg_s'"
         else:
             return None
-        if not 0.0 < v <= top:
+        floor = self.limits.floor_speed
+        if v > top:
             raise SequenceError(f"{label} = {v:g} is above the motors' max_speed_deg_s = {top:g}: "
-                                "allowed above 0 up to that")
+                                f"allowed from {floor:g} up to that")
+        if not v >= floor or v <= 0.0:
+            raise SequenceError(f"{label} = {v:g} is below the motors' min_speed_deg_s = {floor:g} "
+                                f"(the slowest they step at): allowed from that up to {top:g}")
         return v
 
     def _boundary_target(self, spec: dict, where: str) -> tuple[float, float]:

@@ -54,7 +54,7 @@ could be nearer, or until it is older than both periods, the polling interval an
 ``PAIR_WAIT_S`` (a report lost in the chip); the cargo order does not matter.
 
 Polling is phase-locked to the chip, reading ``poll_periods`` reports a poll: after a poll
-that found that many, the next is scheduled that many periods minus 0.25 % after this one's
+that found that many, the next is scheduled that many periods minus 2 % after this one's
 *scheduled* time, so the schedule creeps earlier until a poll finds fewer (it came before
 the newest cargo was formed); then polls retry an eighth of a period apart until the newest
 arrives, and lock there. So every poll's newest cargo is read within ~P/8 of its forming
@@ -98,7 +98,7 @@ BIT7_LOST_BASE = BASE_TIMESTAMP & 0x7F  # 0x7B
 
 MAX_PACKET = 2048            # a longer SHTP length field is a garbled read
 PACKETS_PER_POLL = 32        # bound one poll, so a babbling chip cannot starve close()
-LOCK_FACTOR = 0.98         # next poll after one that found data, in polling intervals
+LOCK_FACTOR = 0.98           # next poll after one that found data, in polling intervals
 RETRY_FACTOR = 0.125         # next poll after an empty one, in periods
 QUAT_NORM_TOLERANCE = 0.05   # |q| further from 1 than this is a garbled report
 FIRST_BACKOFF_S = 0.05
