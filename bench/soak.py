@@ -31,8 +31,8 @@ Figures (the last line printed, one JSON object):
   ``requests_without_answer``: requests that got none (timeout, connection dropped).
 - ``faults_injected``, ``faults_alarmed`` (accounted for; must equal injected),
   ``faults_unaccounted`` (kind -> count), ``estops``; ``faults_moot``: catches left out
-  because the run commanded that arc less than ``MOOT_CATCH_DEG`` after them (it ended
-  first), which no gravity check can see.
+  because the run never commanded that arc ``MOOT_CATCH_DEG`` from where it was held (it
+  ended first), which no gravity check can see.
 - ``event_loop_lag_ms_max``: the largest ``status.loop_lag_ms.recent_max`` after the warm-up
   (how late the daemon's loop woke; includes time the machine gave the process no CPU), and
   ``event_loop_busy_ms_max`` (``recent_busy_max``: the part the loop thread spent computing).
@@ -67,8 +67,8 @@ STOPPED = {"estop", "fault"}
 DEADLINES_S = {"imu_reset": 5.0, "imu_nack": 5.0, "catch": 5.0, "catch_rest": 60.0,
                "driver_fault": 3.0, "switch_stuck": 3.0}
 # A caught carriage is a fault only once the motor has gone on without it: the model check
-# compares gravity directions against mismatch_angle_deg (20), so a catch followed by less
-# commanded travel than this is not counted (``faults_moot``).
+# compares gravity directions against mismatch_angle_deg (20), so a catch after which the
+# arc was never commanded this far from where it was held is not counted (``faults_moot``).
 MOOT_CATCH_DEG = 30.0
 FAST_CONFIG = """
 [daemon]
@@ -243,10 +243,14 @@ class Soak:
             mark = len(self.events)
             await self.call("POST", f"/sim/carriages/{arc}/catch")
             caught_at = _theta(await self.get_status(), arc)
-            await self.until("catch_rest", lambda s: s.get("mode") != "sequence" or
-                             (s.get("sequence") or {}).get("state") == "paused")
-            travelled = abs(_theta(await self.get_status(), arc) - caught_at)
-            if travelled < MOOT_CATCH_DEG:
+            apart = [0.0]  # how far the arc was commanded from where it was held, at most
+
+            def resting(s: dict) -> bool:
+                apart[0] = max(apart[0], abs(_theta(s, arc) - caught_at))
+                return s.get("mode") != "sequence" or (s.get("sequence") or {}).get("state") == "paused"
+
+            await self.until("catch_rest", resting)
+            if apart[0] < MOOT_CATCH_DEG:
                 # The run asked that arc for too little travel after the catch (it ended, or
                 # that arc stayed put) for the gravity check to be bound to see it.
                 fault["moot"] = True
