@@ -250,7 +250,11 @@ class Soak:
                 return s.get("mode") != "sequence" or (s.get("sequence") or {}).get("state") == "paused"
 
             await self.until("catch_rest", resting)
-            if apart[0] < MOOT_CATCH_DEG:
+            seen = any(e.get("type") == "model_mismatch" for e in self.events[mark:])
+            if os.environ.get("SOAK_DEBUG"):
+                print(f"catch arc {arc}: commanded up to {apart[0]:.1f} deg from where it was held; "
+                      f"mismatch seen: {seen}", file=sys.stderr)
+            if not seen and apart[0] < MOOT_CATCH_DEG:
                 # The run asked that arc for too little travel after the catch (it ended, or
                 # that arc stayed put) for the gravity check to be bound to see it.
                 fault["moot"] = True
