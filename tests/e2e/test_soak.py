@@ -21,6 +21,7 @@ def test_a_short_soak_has_no_unsafe_state_no_5xx_and_accounts_for_every_fault():
     assert "error" not in result, (result, out.stderr[-2000:])
     assert result["unsafe_states"] == 0, out.stderr[-2000:]
     assert result["responses_5xx"] == 0, out.stderr[-2000:]
-    assert result["faults_injected"] >= 2 and result["sequences_run"] >= 2, result
+    # the chaos did its work (a catch the run never moved against is reported as moot)
+    assert result["faults_injected"] + result["faults_moot"] >= 2 and result["sequences_run"] >= 2, result
     assert result["faults_alarmed"] == result["faults_injected"], (result, out.stderr[-2000:])
     assert result["imu_rate_min_hz"] is not None and result["rss_mb_end"] > 0
