@@ -114,7 +114,7 @@ _PI_QUOTA: list = []   # the --pi-speed quota, once set (the twin's hardware thr
 
 
 def _twin_out_of_the_quota(daemon) -> None:
-    """The twin's own threads (its carriages and switches) are hardware on the robot: they
+    """The twin's own threads (its carriages, switches and IMU chips) are hardware on the robot: they
     leave the --pi-speed quota, which stands in for the Pi's Python (cgroup v1 only)."""
     if not _PI_QUOTA or daemon.hw.sim is None:
         return
@@ -219,6 +219,9 @@ async def serve(cfg, *, sim: bool, host: str, port: int, token: str, realtime: b
         daemon.calibration.config_path = Path(config_path)
     daemon.modes.on_change(lambda old, new: notifier.status(f"mode={new.value}"))
     recorder = Recorder(cfg, daemon)  # listens to the daemon's topics; the daemon knows no files
+    if daemon.hw.sim is not None:  # the chips' thread out of the quota before the IMUs' init
+        daemon.hw.sim.start()
+        _twin_out_of_the_quota(daemon)
     await daemon.start()
     _twin_out_of_the_quota(daemon)
     await recorder.start()

@@ -50,6 +50,8 @@ class Hardware:
             if switch.normally_closed and switch.pressed:
                 log.warning("the normally-closed switch of arc %s reads pressed at start: the carriage is "
                             "at it, or its wire is broken (homing tells which: switch_wire_broken)", arc)
+        if self.sim is not None:
+            self.sim.start()  # the fake chips' own thread, before the readers' init reads
         for imu in self.imus:
             await imu.start()
         # Ready means streaming: give the chips their init time (about 1 s for a BNO085),
@@ -66,6 +68,7 @@ class Hardware:
         for bus in self._buses.values():
             bus.close()
         if self.sim is not None:
+            self.sim.close()
             self.drives.close()
         # On the robot the output lines stay driven as they are: closing gpiozero devices
         # would let them float until ExecStopPost's safe-stop drives them safe.

@@ -20,6 +20,7 @@ from texplor_fw.drivers.imu.factory import build_imu
 from texplor_fw.sim.body import SimBody
 from texplor_fw.sim.fake_bno085 import FakeBno085
 from texplor_fw.sim.fake_bus import FakeI2CBus
+from texplor_fw.sim.truth_sampler import TruthSampler
 
 
 class SimRobot:
@@ -34,15 +35,25 @@ class SimRobot:
         self.carriages.listeners.append(self._on_angle)
         self.chips: dict[int, FakeBno085] = {}
         self.buses: dict[int, FakeI2CBus] = {}
-        for imu in cfg.imus:
-            if imu.transport != "i2c":
-                continue
-            # the body barely moves within a millisecond: one evaluation serves the
-            # reports of one period (the model costs ~0.1 ms a call)
-            chip = FakeBno085(imu.address, source=partial(self._truth, imu.arc),
+        on_bus = [imu for imu in cfg.imus if imu.transport == "i2c"]
+        # the chips' silicon: the body sampled once a sensor period on a twin thread
+        self.truths = TruthSampler(self._truth, [imu.arc for imu in on_bus],
+                                   period_s=1.0 / max([imu.rate_hz for imu in on_bus] or [200.0]), clock=clock)
+        for imu in on_bus:
+            # the body barely moves within a millisecond: one truth serves the reports of
+            # one period
+            chip = FakeBno085(imu.address, source=partial(self.truths.truth, imu.arc),
                               i2c_timing=cfg.sim.i2c_timing, truth_reuse_s=0.001)
             self.chips[imu.arc] = chip
             self.buses.setdefault(imu.bus, FakeI2CBus()).add(chip)
+
+    def start(self) -> None:
+        """Start the twin's own IMU thread (before the readers start: their init reads)."""
+        if self.chips:
+            self.truths.start()
+
+    def close(self) -> None:
+        self.truths.close()
 
     def imu_sources(self) -> list:
         """One real IMU reader per configured I2C IMU, each on its simulated bus."""
@@ -71,13 +82,14 @@ class SimRobot:
                 "hybrid_state": None if pose.state is None else int(pose.state),
                 "world_x_m": x, "world_y_m": y, "yaw_deg": self.body.yaw_deg,
                 "last_step_t": self._last_step(), "edges_lost": self._edges_lost(),
-                "twin_thread_ids": self.thread_ids(),
+                "twin_thread_ids": self.thread_ids(), "imu_truth": self.truths.to_dict(),
                 "thread_names": {str(t.native_id): t.name for t in threading.enumerate()}}
 
     def thread_ids(self) -> list[int]:
         """The native ids of the twin's own threads (hardware on the robot)."""
         ids = getattr(self.carriages, "thread_ids", None)
-        return ids() if ids is not None else []
+        own = [self.truths.thread_id()] if self.truths.thread_id() is not None else []
+        return (ids() if ids is not None else []) + own
 
     def _edges_lost(self) -> int:
         """Output changes the simulated gpiochip's log dropped before the twin read them (its
