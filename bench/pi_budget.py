@@ -27,6 +27,10 @@ Per run (one JSON object on the last line, ``{"pi": {...}, "host": {...}}``):
 - ``cpu_percent_by_thread``: the same CPU by thread name, percent of one core here (``twin:``
   the twin's own threads, outside the quota; ``C (...)``: threads without a Python name,
   lgpio's alert thread and the C pulse feeder);
+- ``wakes_per_s_by_thread``, ``wakes_per_s``: voluntary context switches a second, by
+  thread and for the daemon's threads together: each one a wake-up after blocking (a bus
+  transfer, a sleep, a queue), a figure the machine does not change, where what each costs
+  (about 125-150 us of CPU here, the VM's idle exit) does;
 - ``pi_factor``: the factor the daemon printed (``--pi-speed`` run), ``seconds``;
 - ``underrun_log``: the daemon's log lines about underruns (the first 8), which say how long
   the queue was dry and which side was late.
@@ -74,30 +78,36 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _thread_cpu_s(pid: int) -> dict[int, tuple[str, float]]:
+def _thread_cpu_s(pid: int) -> dict[int, tuple[str, float, int]]:
     """Each thread's CPU so far (utime + stime) with its name (comm; Python sets it to the
-    thread's name, lgpio's threads keep the process's)."""
+    thread's name, lgpio's threads keep the process's) and its voluntary context switches
+    (each a wake-up after blocking: a sleep, a bus transfer, a lock, a queue)."""
     out = {}
     for tid in os.listdir(f"/proc/{pid}/task"):
         try:
             stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
             name = Path(f"/proc/{pid}/task/{tid}/comm").read_text().strip()
+            status = Path(f"/proc/{pid}/task/{tid}/status").read_text()
         except OSError:
             continue  # ended meanwhile
         fields = stat.rsplit(")", 1)[1].split()
-        out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK"))
+        wakes = int(status.split("voluntary_ctxt_switches:")[1].split()[0])
+        out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK"), wakes)
     return out
 
 
-def _by_thread(before: dict, after: dict, wall_s: float, sim: dict) -> dict[str, float]:
-    """Percent of one core per thread name over the run; the twin's threads apart."""
+def _by_thread(before: dict, after: dict, wall_s: float, sim: dict, field: int = 1,
+               scale: float = 100.0) -> dict[str, float]:
+    """Per thread name over the run, the twin's threads apart: percent of one core
+    (``field`` 1), or wake-ups a second (``field`` 2, ``scale`` 1)."""
     twin, names = set(sim.get("twin_thread_ids") or []), sim.get("thread_names") or {}
     out: dict[str, float] = {}
-    for tid, (comm, cpu) in after.items():
+    for tid, row in after.items():
         name = names.get(str(tid))
-        name = name.split(" ")[0] if name else f"C ({comm})"   # recorder threads carry a file name
+        name = name.split(" ")[0] if name else f"C ({row[0]})"   # recorder threads carry a file name
         key = f"twin: {name}" if tid in twin else name
-        out[key] = out.get(key, 0.0) + (cpu - before.get(tid, (name, 0.0))[1]) / wall_s * 100.0
+        start = before.get(tid, (name, 0.0, 0))[field]
+        out[key] = out.get(key, 0.0) + (row[field] - start) / wall_s * scale
     return {k: round(v, 1) for k, v in sorted(out.items(), key=lambda kv: -kv[1]) if v >= 0.1}
 
 
@@ -201,7 +211,8 @@ class Load:
                 "estop_latency_p99_ms": None if not self.latencies else round(_p99(self.latencies) * 1e3, 1),
                 "estops_while_moving": len(self.latencies),
                 "cpu_percent_of_one_core": round(cpu, 1),
-                "cpu_percent_by_thread": _by_thread(t0, threads, wall, sim)}
+                "cpu_percent_by_thread": _by_thread(t0, threads, wall, sim),
+                "wakes_per_s_by_thread": _by_thread(t0, threads, wall, sim, field=2, scale=1.0)}
 
 
 def one_run(seconds: float, pi_speed: str | None, seed: int) -> dict[str, Any]:
@@ -226,6 +237,8 @@ def one_run(seconds: float, pi_speed: str | None, seed: int) -> dict[str, Any]:
             daemon.close()
     twin = sum(v for k, v in result["cpu_percent_by_thread"].items() if k.startswith("twin:"))
     result["cpu_percent_twin"] = round(twin, 1)
+    result["wakes_per_s"] = round(sum(v for k, v in result["wakes_per_s_by_thread"].items()
+                                      if not k.startswith("twin:")))
     one = (result["cpu_percent_of_one_core"] - twin) * factor
     result.update(pi_factor=round(factor, 2) if pi_speed else None, seconds=seconds,
                   cpu_percent_of_one_pi_core=round(one, 1), cpu_percent_of_pi=round(one / 4, 1))

@@ -175,10 +175,12 @@ class ImuConfig(_Section):
         default_factory=lambda: [0.0, 0.0, 0.0], min_length=3, max_length=3,
         description="fixed rotation from the carriage frame to the IMU frame (roll, pitch, yaw)")
     stall_timeout_s: float = Field(0.5, gt=0, le=60, description="no sample for this long = stalled")
-    poll_periods: int = Field(1, ge=1, le=20, description=(
+    # The Pi's budget sets these two: a read per period and a loop wake per read cost the
+    # reader ~2.6 times the CPU (bench/imu.py, bench/pi_budget.py), for ~35 ms less latency.
+    poll_periods: int = Field(4, ge=1, le=20, description=(
         "read the chip every this many report periods (its buffer holds the rest): fewer "
-        "thread wake-ups, samples up to this much later"))
-    handoff_ms: float = Field(0.0, ge=0, le=200, description=(
+        "thread wake-ups, samples up to this much later; 1: a read per report"))
+    handoff_ms: float = Field(20.0, ge=0, le=200, description=(
         "hand samples to the event loop at most this often (all IMUs together); 0: every read"))
     max_backoff_s: float = Field(5.0, gt=0, le=600)
 
