@@ -109,7 +109,7 @@ def stream_path(compressed: bool):
     from websockets.extensions.permessage_deflate import PerMessageDeflate
     from websockets.frames import Frame, Opcode
 
-    from texplor_fw.api.streams import encode_json, sample_object
+    from texplor_fw.api.streams import PIECES, encode_json
     from texplor_fw.daemon.fanout import FrameQueue
     from texplor_fw.drivers.imu.base import ImuSample
 
@@ -120,7 +120,7 @@ def stream_path(compressed: bool):
 
     def frames(n: int) -> None:
         for _ in range(n):
-            frame = encode_json([sample_object(s) for s in batch], True)
+            frame = encode_json([PIECES["json"](s) for s in batch], True)  # as a channel does
             queue.put(frame)
             data = queue.pop().for_client(queue.dropped)
             Frame(Opcode.TEXT, data.encode()).serialize(mask=False, extensions=extensions)
@@ -145,7 +145,7 @@ def record_path():
     def messages(n: int) -> None:
         for i in range(n):
             for _topic, ns, payload in expand(("imus", [sample._replace(t=100.0 + i * 0.005)]), 0, {}):
-                writer.add_message(channel, ns, mc.encode(payload), ns)
+                writer.add_message(channel, ns, mc.encoded(payload), ns)
 
     return messages
 

@@ -16,8 +16,8 @@ import pytest
 
 BENCH = Path(__file__).resolve().parents[1] / "bench" / "costs.py"
 # measured on CPython 3.11.7 (x86-64), numpy 2.x, websockets 17, mcap 1.6, n = 100
-MEASURED = {"imu_sample": 89_014, "step": 3_876, "stream_frame_per_client": 476_904,
-            "stream_frame_per_client_deflate": 547_494, "recorded_message": 138_137}
+MEASURED = {"imu_sample": 89_211, "step": 3_876, "stream_frame_per_client": 361_577,
+            "stream_frame_per_client_deflate": 431_764, "recorded_message": 91_674}
 
 
 @pytest.mark.skipif(shutil.which("valgrind") is None, reason="valgrind is not installed")

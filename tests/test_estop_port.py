@@ -82,3 +82,37 @@ async def test_a_port_in_use_turns_the_datagram_off_with_the_reason():
         assert not port.start()
         assert port.status()["port"] is None and "UDP port" in port.status()["error"]
 
+
+
+async def test_a_follower_that_stops_reading_loses_records_counted_never_a_halt():
+    """The C thread's records go down a pipe of a fixed size (64 KiB on Linux, 2048 records);
+    with the Python follower held, every datagram is still halted and answered in C, and
+    what the full pipe could not take is counted in ``records_dropped``."""
+    import threading
+
+    daemon, held = StandInDaemon(), threading.Event()
+
+    def blocked():
+        held.wait(20)
+        daemon.halts += 1
+
+    daemon.halt_or_cut = blocked
+    port = EstopPort(daemon, "s3cret", "127.0.0.1", 0, asyncio.get_running_loop())
+    assert port.start()
+    if port.status()["receiver"] != "C":
+        port.close()
+        pytest.fail("the C receiver did not start: this test is about its pipe")
+    udp = port._sock.getsockname()[1]
+    try:
+        n = 2600
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.settimeout(5)
+            for _ in range(n):
+                s.sendto(b"ESTOP s3cret", ("127.0.0.1", udp))
+                assert s.recvfrom(512)[0].startswith(b"OK halted")
+        st = port.status()
+        assert st["estops"] == n
+        assert 0 < st["records_dropped"] < n - 1000, st   # the pipe held its share, the rest counted
+    finally:
+        held.set()
+        port.close()

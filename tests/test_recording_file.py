@@ -225,3 +225,22 @@ def test_the_log_channel_carries_masked_text(tmp_path):
         (text,) = [m.data.decode() for _, c, m in make_reader(f).iter_messages() if c.topic == "/log"]
     assert "Zq9-log-secret" not in text and "other-secret" not in text
     assert "client sent *** and ?token=***" in text
+
+
+def test_the_fast_imu_message_is_the_same_bytes_as_the_dict_encoded():
+    import math
+    import random
+
+    import numpy as np
+
+    from texplor_fw.drivers.imu.base import ImuSample
+    from texplor_fw.recording import mcap_channels as mc
+
+    rng = random.Random(3)
+    odd = [math.nan, math.inf, -math.inf, 0.0, -0.0, 1e308, 5e-324, 1, np.float64(0.5), np.float32(0.1)]
+    for i in range(2000):
+        pick = (lambda: rng.choice(odd)) if i % 4 == 0 else (lambda: rng.uniform(-1e3, 1e3))
+        s = ImuSample(1 + i % 2, rng.uniform(0, 1e5), tuple(pick() for _ in range(4)),
+                      tuple(pick() for _ in range(3)), tuple(pick() for _ in range(3)))
+        ns = rng.randrange(0, 2**63)
+        assert mc.imu_message(s, ns) == mc.encode(mc.imu_payload(s, ns)), s

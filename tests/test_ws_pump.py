@@ -231,3 +231,26 @@ async def test_a_late_delivery_closes_the_window_instead_of_stretching_it():
     second = await asyncio.wait_for(q.get(), 1.0)
     assert [s["t"] for s in json.loads(second.data)] == [t0 + 0.005 * i for i in range(4, 8)]
     q.close()
+
+
+def test_the_fast_sample_json_is_the_same_text_as_the_dict_dumped():
+    import math
+    import random
+
+    import numpy as np
+
+    from texplor_fw.api.streams import sample_json
+    from texplor_fw.drivers.imu.base import ImuSample
+
+    rng = random.Random(5)
+    # (a float32 cannot be sent either way: the stream's JSON never took one)
+    odd = [math.nan, math.inf, -math.inf, 0.0, -0.0, 1e308, 5e-324, 1, np.float64(0.5)]
+    for i in range(2000):
+        pick = (lambda: rng.choice(odd)) if i % 4 == 0 else (lambda: rng.uniform(-1e3, 1e3))
+        s = ImuSample(1 + i % 2, pick(), tuple(pick() for _ in range(4)),
+                      tuple(pick() for _ in range(3)), tuple(pick() for _ in range(3)))
+        want = json.dumps(sample_object(s), separators=(",", ":"))
+        assert sample_json(s) == want, s
+    frame = encode_json([sample_json(sample(i)) for i in range(3)], batch=True)
+    assert frame.data == encode_json([sample_object(sample(i)) for i in range(3)], batch=True).data
+    assert json.loads(frame.for_client(2))[2]["dropped"] == 2

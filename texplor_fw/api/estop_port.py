@@ -100,9 +100,12 @@ class EstopPort:
         counts = self._listener.counts() if self._listener is not None else None
         if counts is not None:  # the C thread's: counted before it replied
             self.estops, self.denied, self.malformed = counts
+        # records the C thread could not hand this thread (its pipe full): each halt was
+        # made in C all the same, only its follow-up (the alarm, the timings) was lost
+        dropped = self._listener.dropped if self._listener is not None else 0
         return {"port": self.port if self.error is None else None, "receiver": self.receiver,
                 "estops": self.estops, "denied": self.denied, "malformed": self.malformed,
-                "error": self.error, "last": self.last}
+                "records_dropped": dropped, "error": self.error, "last": self.last}
 
     # -- the C receiver: this thread follows up ----------------------------------------
     def _follow_c(self) -> None:

@@ -67,9 +67,28 @@ def sample_object(sample, dropped: int = 0) -> dict[str, Any]:
             "gyro": [_num(gx), _num(gy), _num(gz)], "dropped": dropped}
 
 
-def encode_json(objs: list[dict], batch: bool) -> Frame:
-    """A JSON frame: an array of the sample objects, or the one object when not batching."""
-    data = json.dumps(objs if batch else objs[0], separators=(",", ":"))
+# sample_object(s) as json.dumps(..., separators=(",", ":")) writes it, key for key: 400
+# samples a second go through here, and one %-format costs a third of the dict and its dumps.
+_SAMPLE_JSON = ('{"imu":%d,"t":%r,"quat":{"w":%r,"x":%r,"y":%r,"z":%r},'
+                '"accel":[%r,%r,%r],"gyro":[%r,%r,%r],"dropped":0}')
+
+
+def sample_json(sample) -> str:
+    """``sample_object(sample)`` in compact JSON, made faster (the same text)."""
+    values = (sample.t, *sample.quat, *sample.accel, *sample.gyro)
+    # numpy scalars go the slow way; then a finite sum means every value is finite (a NaN
+    # or an infinity would carry through; an overflow only sends finite values the slow way)
+    if len(values) != 11 or not all(type(v) is float for v in values) \
+            or not math.isfinite(sum(values)) or type(sample.imu) is not int:
+        return json.dumps(sample_object(sample), separators=(",", ":"))
+    return _SAMPLE_JSON % (sample.imu, *values)
+
+
+def encode_json(objs: list[dict | str], batch: bool) -> Frame:
+    """A JSON frame: an array of the sample objects (or their ``sample_json`` text), or the
+    one object when not batching."""
+    parts = [o if isinstance(o, str) else json.dumps(o, separators=(",", ":")) for o in objs]
+    data = f"[{','.join(parts)}]" if batch else parts[0]
 
     # Every value in a sample is a number or null, so '"dropped":0}' occurs exactly once per
     # sample object, where its dropped field ends it: a plain replace re-stamps the frame.
@@ -88,7 +107,9 @@ def encode_cbor(objs: list[dict], batch: bool) -> Frame:
     return Frame(build(0), len(objs), build)
 
 
-ENCODERS: dict[str, Callable[[list[dict], bool], Frame]] = {"json": encode_json, "cbor": encode_cbor}
+ENCODERS: dict[str, Callable[[list, bool], Frame]] = {"json": encode_json, "cbor": encode_cbor}
+# what each sample becomes in the window before its frame is encoded
+PIECES: dict[str, Callable[[Any], dict | str]] = {"json": sample_json, "cbor": sample_object}
 
 
 def encode_event(item: dict) -> Frame:
@@ -111,8 +132,9 @@ class _ImuChannel:
         self.queues: set[FrameQueue] = set()
         self._loop = loop
         self._encode = ENCODERS[form.format]
+        self._piece = PIECES[form.format]
         self._counts: dict[int, int] = {}
-        self._pending: list[dict] = []
+        self._pending: list = []
         self._timer: asyncio.TimerHandle | None = None
         self._window_end = 0.0
 
@@ -125,7 +147,7 @@ class _ImuChannel:
                 self._counts[s.imu] = n + 1
                 if n % keep:
                     continue
-            obj = sample_object(s)
+            obj = self._piece(s)
             if not batching:
                 self._send(self._encode([obj], False))
                 continue

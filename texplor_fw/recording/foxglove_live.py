@@ -105,6 +105,6 @@ class FoxgloveLive:
                     for topic, ns, payload in expand(item, self._offset_ns, self._context):
                         channel = self._channels.get(topic)
                         if channel is not None:
-                            channel.log(mc.encode(payload), log_time=ns)
+                            channel.log(mc.encoded(payload), log_time=ns)
                 except Exception:
                     log.exception("Foxglove live: cannot send a %s item", item[0])

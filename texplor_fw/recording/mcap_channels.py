@@ -143,6 +143,32 @@ def finite(obj: Any) -> Any:
     return obj
 
 
+# The IMU message as encode(imu_payload(...)) writes it, key for key: 400 are written a second,
+# and one %-format costs a third of building the dict and encoding it (bench/costs.py).
+_IMU_JSON = ('{"timestamp":{"sec":%d,"nsec":%d},"frame_id":"imu%d",'
+             '"orientation":{"x":%r,"y":%r,"z":%r,"w":%r},'
+             '"angular_velocity":{"x":%r,"y":%r,"z":%r},'
+             '"linear_acceleration":{"x":%r,"y":%r,"z":%r}}')
+
+
+def imu_message(sample, ns: int) -> bytes:
+    """``encode(imu_payload(sample, ns))``, made faster (the same bytes)."""
+    w, x, y, z = sample.quat
+    g, a = sample.gyro, sample.accel
+    values = (x, y, z, w, g[0], g[1], g[2], a[0], a[1], a[2])
+    # numpy scalars go the slow way; then a finite sum means every value is finite (a NaN
+    # or an infinity would carry through; an overflow only sends finite values the slow way)
+    if not all(type(v) is float for v in values) or not math.isfinite(sum(values)) \
+            or type(sample.imu) is not int:
+        return encode(imu_payload(sample, ns))
+    return (_IMU_JSON % (ns // 1_000_000_000, ns % 1_000_000_000, sample.imu, *values)).encode()
+
+
+def encoded(payload: dict | bytes) -> bytes:
+    """A message's bytes: ``expand`` yields some already encoded."""
+    return payload if isinstance(payload, bytes) else encode(payload)
+
+
 def imu_payload(sample, ns: int) -> dict:
     w, x, y, z = sample.quat
     g, a = sample.gyro, sample.accel

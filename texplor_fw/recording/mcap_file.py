@@ -209,11 +209,11 @@ class McapFileWriter:
         for topic, ns, payload in messages:
             self._add(topic, ns, payload)
 
-    def _add(self, topic: str, ns: int, payload: dict) -> None:
+    def _add(self, topic: str, ns: int, payload: dict | bytes) -> None:
         channel = self._channels.get(topic)
         if channel is None:
             return
-        data = mc.encode(payload)
+        data = mc.encoded(payload)
         self._check_quota(len(data))
         self._writer.add_message(channel, log_time=ns, data=data, publish_time=ns)
         self._pending_bytes += len(data) + MESSAGE_OVERHEAD
@@ -282,7 +282,7 @@ def expand(item: tuple, offset_ns: int, context: dict[str, Any], tf: bool = True
     if kind == "imus":
         for s in item[1]:
             ns = ns_of(s.t)
-            yield f"/imu/{s.imu}", ns, mc.imu_payload(s, ns)
+            yield f"/imu/{s.imu}", ns, mc.imu_message(s, ns)
     elif kind == "event":
         ev = item[1]
         yield "/events", ns_of(ev.get("t", 0.0)), mc.finite(ev)
