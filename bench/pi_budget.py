@@ -20,7 +20,10 @@ Per run (one JSON object on the last line, ``{"pi": {...}, "host": {...}}``):
   the e-stops that found an arc moving;
 - ``cpu_percent_of_one_core``: the process's CPU here (utime + stime), percent of one core,
   the twin's threads included; ``cpu_percent_twin``: those threads' share of it (the
-  simulated chips and carriages, which on the robot are hardware);
+  simulated chips and carriages, which on the robot are hardware), with
+  ``cpu_percent_twin_in_readers``, the fake BNO085s' own logic timed inside each transfer
+  on the IMU readers' threads (the hub's silicon on the robot; under ``--pi-speed`` it
+  still spends the readers' quota, which the Pi's readers would not);
   ``cpu_percent_of_one_pi_core`` = the rest x the factor (what the daemon would use of one
   A53 core; goal <= 35) and ``cpu_percent_of_pi`` = the same over the Pi's four cores (its C
   threads are scaled by the same factor, which overstates them);
@@ -191,6 +194,7 @@ class Load:
 
     async def run(self) -> dict[str, Any]:
         await self.http.post("/recordings/start", json={"name": "pi budget"})
+        chip0 = (await self.http.get("/sim/state")).json().get("imu_chip_cpu_s", 0.0)
         c0, w0, t0 = _cpu_s(self.pid), time.monotonic(), _thread_cpu_s(self.pid)
         jobs = [self.stream("/ws/imu", count=True), self.stream("/ws/imu"),
                 self.stream("/ws/imu?rate=50"), self.stream("/ws/events"),
@@ -212,6 +216,7 @@ class Load:
                 "estops_while_moving": len(self.latencies),
                 "cpu_percent_of_one_core": round(cpu, 1),
                 "cpu_percent_by_thread": _by_thread(t0, threads, wall, sim),
+                "cpu_percent_twin_in_readers": round((sim.get("imu_chip_cpu_s", 0.0) - chip0) / wall * 100.0, 1),
                 "wakes_per_s_by_thread": _by_thread(t0, threads, wall, sim, field=2, scale=1.0)}
 
 
@@ -236,6 +241,7 @@ def one_run(seconds: float, pi_speed: str | None, seed: int) -> dict[str, Any]:
         finally:
             daemon.close()
     twin = sum(v for k, v in result["cpu_percent_by_thread"].items() if k.startswith("twin:"))
+    twin += result["cpu_percent_twin_in_readers"]
     result["cpu_percent_twin"] = round(twin, 1)
     result["wakes_per_s"] = round(sum(v for k, v in result["wakes_per_s_by_thread"].items()
                                       if not k.startswith("twin:")))

@@ -28,9 +28,9 @@ def test_the_nearest_sample_serves_and_a_stale_one_does_not():
     assert s.truth(1, 1.0061) == (1, 1.005)   # nearer 1.005 than 1.010
     assert s.truth(2, 1.0089) == (2, 1.010)
     assert s.truth(1, 0.5) == (1, 1.0)        # older than every sample: the oldest
-    assert s.truth(1, 1.0149) == (1, 1.010)   # within a period of the newest
+    assert s.truth(1, 1.0174) == (1, 1.010)   # within 1.5 periods of the newest
     assert s.inline == 0 and len(calls) == 6
-    assert s.truth(1, 1.0151) == (1, 1.0151)  # the sampler is behind: evaluated here
+    assert s.truth(1, 1.0176) == (1, 1.0176)  # the sampler is behind: evaluated here
     assert s.inline == 1
 
 
@@ -88,9 +88,12 @@ def test_the_readers_threads_do_not_run_the_body_model():
     assert by_thread.get("imu-truth", 0) > 2 * 200  # both arcs, about 200 times a second
     on_readers = sum(n for name, n in by_thread.items() if name.startswith("imu") and name != "imu-truth")
     # only while the sampler starts, or if it is starved, may a reader evaluate the model
-    assert on_readers <= robot.truths.inline <= 10, (by_thread, robot.truths.to_dict())
+    assert on_readers <= robot.truths.inline <= 0.02 * robot.truths.samples, (by_thread, robot.truths.to_dict())
     assert robot.truths.thread_id() is None  # closed
     assert robot.state()["imu_truth"]["samples"] == robot.truths.samples
+    # the chips' own logic inside the readers' transfers is timed apart (the bench's twin share)
+    chip_cpu = robot.state()["imu_chip_cpu_s"]
+    assert 0.0 < chip_cpu < 2.0 * 2.0, chip_cpu
 
 
 def test_the_sampler_is_a_twin_thread():

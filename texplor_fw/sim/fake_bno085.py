@@ -221,6 +221,9 @@ class FakeBno085:
         self.reads = 0
         self.writes = 0
         self.bytes_moved = 0
+        # CPU the chip's own logic took inside transfers, on the caller's thread: on the robot
+        # that is the hub's silicon, so a budget of the host's CPU leaves it out
+        self.cpu_s = 0.0
         self.packets_made = 0
         self.intn_at = -math.inf  # when the newest sensor cargo's INTN was asserted
         self.made: dict[int, int] = {}
@@ -300,19 +303,27 @@ class FakeBno085:
 
     def i2c_read(self, length: int) -> bytes:
         with self._lock:
-            self._take_nack()
-            self.reads += 1
-            now = self.clock()
-            self._produce(now)
-            data = self._read_locked(length, now)
+            cpu = time.thread_time()
+            try:
+                self._take_nack()
+                self.reads += 1
+                now = self.clock()
+                self._produce(now)
+                data = self._read_locked(length, now)
+            finally:
+                self.cpu_s += time.thread_time() - cpu
         self._transfer_time(length)
         return data
 
     def i2c_write(self, data: bytes) -> None:
         with self._lock:
-            self._take_nack()
-            self.writes += 1
-            self._handle_write(bytes(data))
+            cpu = time.thread_time()
+            try:
+                self._take_nack()
+                self.writes += 1
+                self._handle_write(bytes(data))
+            finally:
+                self.cpu_s += time.thread_time() - cpu
         self._transfer_time(len(data))
 
     # -- transfers ----------------------------------------------------------------------

@@ -83,6 +83,8 @@ class SimRobot:
                 "world_x_m": x, "world_y_m": y, "yaw_deg": self.body.yaw_deg,
                 "last_step_t": self._last_step(), "edges_lost": self._edges_lost(),
                 "twin_thread_ids": self.thread_ids(), "imu_truth": self.truths.to_dict(),
+                # the fake chips' logic, run on the readers' threads inside each transfer
+                "imu_chip_cpu_s": round(sum(c.cpu_s for c in self.chips.values()), 6),
                 "thread_names": {str(t.native_id): t.name for t in threading.enumerate()}}
 
     def thread_ids(self) -> list[int]:

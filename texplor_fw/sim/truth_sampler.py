@@ -9,13 +9,13 @@ IMUs never finished their init.
 
 So the twin samples the body on its own thread, once a sensor period, and the fake chip
 takes the sample nearest each report's measurement time. A read finds its truth made; only
-when the sampler has fallen behind (nothing within a period of the asked time: stopped, or
-starved) does the caller evaluate the model itself, and ``inline`` counts those calls.
+when the sampler has fallen behind (its newest sample 1.5 periods older than the asked time:
+stopped, or starved) does the caller evaluate the model itself, and ``inline`` counts those.
 
     >>> s = TruthSampler(lambda arc, t: (t,), arcs=[1], period_s=0.005, clock=lambda: 1.0)
     >>> s.sample_once(); s.truth(1, 1.002)      # the sample made at 1.0
     (1.0,)
-    >>> s.truth(1, 1.5), s.inline               # nothing that fresh: evaluated here
+    >>> s.truth(1, 1.5), s.inline               # nothing near: evaluated here
     ((1.5,), 1)
 """
 
@@ -33,6 +33,10 @@ log = logging.getLogger(__name__)
 # Samples kept per arc: a reader late by up to this many periods still finds one near its
 # reports (the fake's output buffer holds ~0.6 s; older reports are dropped there anyway).
 DEPTH = 128
+# A report measured this many periods after the newest sample still takes it: the sampler's
+# own wake-ups come a little late (timer slack, a busy core), and a report due in that gap
+# would otherwise run the model on the reader's thread.
+LATE_PERIODS = 1.5
 
 
 class TruthSampler:
@@ -90,10 +94,11 @@ class TruthSampler:
 
     # -- the chips' side -------------------------------------------------------------------
     def truth(self, arc: int, t: float) -> tuple:
-        """The sample nearest ``t``; the model evaluated here if none is within a period."""
+        """The sample nearest ``t``; the model evaluated here if the newest is more than
+        ``LATE_PERIODS`` periods older than ``t``."""
         with self._lock:
             times, values = self._times[arc], self._values[arc]
-            if times and t <= times[-1] + self.period_s:
+            if times and t <= times[-1] + LATE_PERIODS * self.period_s:
                 i = bisect.bisect_left(times, t)
                 if i == len(times) or (i > 0 and t - times[i - 1] <= times[i] - t):
                     i -= 1
