@@ -87,8 +87,12 @@ async def test_streams_both_imus_with_values_round_tripped(rig):
     assert ts == sorted(ts)
     h = rig.imus[0].health()
     assert h.state == "ok" and h.healthy and h.errors == 0 and h.resets == 0
-    assert h.samples == rig.count(1)
-    assert rig.imus[0].latest() is rig.got[1][-1]
+    # health counts a sample when it is read; the listener has it after the hand-off
+    # (handoff_ms): what the listener lacks is at most what one hand-off holds
+    cfg = rig.imus[0].cfg
+    assert 0 <= h.samples - rig.count(1) <= cfg.poll_periods + cfg.handoff_ms / 1000 * cfg.rate_hz
+    latest = rig.imus[0].latest()  # the newest read: delivered, or newer and in the hand-off
+    assert latest is rig.got[1][-1] or latest.t > rig.got[1][-1].t
     assert set(h.to_dict()) >= {"rate_hz", "age_s", "errors", "resets", "state", "healthy", "last_error"}
 
 
