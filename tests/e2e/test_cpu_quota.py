@@ -97,6 +97,10 @@ def test_the_daemon_homes_and_rolls_on_40_percent_of_a_core(quota_robot):
     assert str(r.proc.pid) in (quota.path / "cgroup.procs").read_text()
     assert r.http.post("/home").status_code == 202
     st = r.wait(lambda s: s["mode"] != "homing", timeout=90, what="homing to end")
+    if st["alarm"] is not None:  # what the twin saw: its edges lost, true angles, its threads
+        sim = r.http.get("/sim/state").json()
+        print(f"quota: {quota.throttled()}; loop lag {st['loop_lag_ms']}; arcs {st['arcs']}; "
+              f"sim {({k: sim.get(k) for k in ('true_theta_deg', 'edges_lost', 'last_step_t', 'imu_truth')})}")
     assert st["mode"] == "idle" and st["alarm"] is None, st["alarm"]
     a = r.http.post("/sequences/roll/run", json={"cycles": 2})
     assert a.status_code == 202, a.text
