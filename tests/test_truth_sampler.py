@@ -63,8 +63,8 @@ def _reader_calls(robot: SimRobot, seconds: float) -> tuple[dict, list]:
         return real(arc, t, noise)
 
     robot.body.imu_reading = counted
-    robot.start()
     imus: list[Bno085Imu] = robot.imu_sources()
+    robot.start()
     import asyncio
 
     async def run():
@@ -96,8 +96,11 @@ def test_the_readers_threads_do_not_run_the_body_model():
     assert 0.0 < chip_cpu < 2.0 * 2.0, chip_cpu
 
 
-def test_the_sampler_is_a_twin_thread():
+def test_the_sampler_is_a_twin_thread_and_runs_only_for_chips_with_readers():
     robot = SimRobot(Config(), build_sim_drives(Config()))
+    robot.start()  # no reader made for the chips (as with [sim] imus = "bus"): no thread
+    assert robot.truths.thread_id() is None
+    robot.imu_sources()
     robot.start()
     try:
         assert robot.truths.thread_id() in robot.thread_ids()

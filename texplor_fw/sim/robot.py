@@ -35,6 +35,7 @@ class SimRobot:
         self.carriages.listeners.append(self._on_angle)
         self.chips: dict[int, FakeBno085] = {}
         self.buses: dict[int, FakeI2CBus] = {}
+        self._serving = False  # readers made for the chips (imu_sources)
         on_bus = [imu for imu in cfg.imus if imu.transport == "i2c"]
         # the chips' silicon: the body sampled once a sensor period on a twin thread
         self.truths = TruthSampler(self._truth, [imu.arc for imu in on_bus],
@@ -49,8 +50,9 @@ class SimRobot:
             self.buses.setdefault(imu.bus, FakeI2CBus()).add(chip)
 
     def start(self) -> None:
-        """Start the twin's own IMU thread (before the readers start: their init reads)."""
-        if self.chips:
+        """Start the twin's own IMU thread (before the readers start: their init reads),
+        where readers were made for the fake chips (not with ``[sim] imus = "bus"``)."""
+        if self._serving:
             self.truths.start()
 
     def close(self) -> None:
@@ -58,6 +60,7 @@ class SimRobot:
 
     def imu_sources(self) -> list:
         """One real IMU reader per configured I2C IMU, each on its simulated bus."""
+        self._serving = bool(self.chips)
         return [build_imu(imu, self.buses[imu.bus]) for imu in self.cfg.imus if imu.transport == "i2c"]
 
     def _on_angle(self, arc: int, theta_deg: float) -> None:

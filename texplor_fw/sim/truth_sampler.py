@@ -1,6 +1,8 @@
 """What each simulated IMU feels, sampled on a twin thread of its own.
 
-On the robot the BNO085 measures and fuses on its own silicon: the Pi only reads bytes. The
+On the robot the BNO085 measures and fuses on its own silicon (a SiP: the sensors and a
+Cortex-M0+ running CEVA's SH-2 firmware, datasheet 1000-3927 section 1): the Pi only reads
+bytes. The
 fake chip asks the body model what its sensor feels (``SimBody.imu_reading``, ~0.1 ms of
 numpy a call), and it used to ask from inside each bus read, on the daemon's IMU reader
 thread. That charged the chip's silicon to the daemon: under ``--pi-speed`` the readers'
