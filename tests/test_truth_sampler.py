@@ -106,19 +106,3 @@ def test_the_sampler_is_a_twin_thread_and_runs_only_for_chips_with_readers():
         assert robot.truths.thread_id() in robot.thread_ids()
     finally:
         robot.close()
-
-
-def test_the_chips_make_their_reports_on_the_twins_thread_with_no_reader_reading():
-    """The hub measures on its own clock: with the readers stopped, the twin's thread still
-    makes each chip's reports (and the output buffer overflows, counted), as on the robot."""
-    robot = SimRobot(Config(), build_sim_drives(Config()))
-    _reader_calls(robot, 1.5)  # the readers enable the reports, then close
-    robot.start()
-    try:
-        chip = robot.chips[1]
-        made = sum(chip.made.values())
-        time.sleep(1.0)
-        assert sum(chip.made.values()) - made > 400, chip.made  # 3 reports at 200 Hz: ~600
-        assert sum(chip.dropped.values()) > 0                  # nobody read: the buffer overflowed
-    finally:
-        robot.close()

@@ -326,13 +326,6 @@ class FakeBno085:
                 self.cpu_s += time.thread_time() - cpu
         self._transfer_time(len(data))
 
-    def advance(self) -> None:
-        """Measure every report due by now, as the hub does on its own: a twin thread calls
-        this each sensor period, so a read finds its reports made (the silicon's work off the
-        reader's thread). A read still makes what came due since."""
-        with self._lock:
-            self._produce(self.clock())
-
     # -- transfers ----------------------------------------------------------------------
     def _take_nack(self) -> None:
         if self._nacks > 0:

@@ -46,7 +46,6 @@ class SimRobot:
             chip = FakeBno085(imu.address, source=partial(self.truths.truth, imu.arc),
                               i2c_timing=cfg.sim.i2c_timing, truth_reuse_s=0.001)
             self.chips[imu.arc] = chip
-            self.truths.after.append(chip.advance)
             self.buses.setdefault(imu.bus, FakeI2CBus()).add(chip)
 
     def start(self) -> None:

@@ -10,8 +10,7 @@ share of the quota went to the body model, the chips got ahead of their readers,
 IMUs never finished their init.
 
 So the twin samples the body on its own thread, once a sensor period, and the fake chip
-takes the sample nearest each report's measurement time; after each sample the thread runs
-the chips' own work (``after``: each chip makes the reports due by then). A read finds its truth made; only
+takes the sample nearest each report's measurement time. A read finds its truth made; only
 when the sampler has fallen behind (its newest sample 1.5 periods older than the asked time:
 stopped, or starved) does the caller evaluate the model itself, and ``inline`` counts those.
 
@@ -55,7 +54,6 @@ class TruthSampler:
         self._thread: threading.Thread | None = None
         self.samples = 0
         self.inline = 0  # truths the caller evaluated itself (the sampler was behind)
-        self.after: list[Callable[[], None]] = []  # run after each sample (the chips' own work)
 
     # -- the thread ------------------------------------------------------------------------
     def start(self) -> None:
@@ -80,8 +78,6 @@ class TruthSampler:
         while not self._stop.wait(max(0.0, due - self._clock())):
             try:
                 self.sample_once()
-                for work in self.after:
-                    work()
             except Exception:  # noqa: BLE001 - a broken model must say so, once; reads go inline
                 if not failed:
                     log.exception("the IMU truth sampler failed; the fake chips evaluate the model themselves")
