@@ -101,10 +101,11 @@ async def test_no_packet_is_lost_in_the_pipeline(rig):
     made0, got0 = rig.chips[0].made[0x05], rig.count(1)
     await more_samples(rig, 1, 200)
     # every rotation vector the chip made since is a sample, but those in flight: up to a
-    # polling interval, a hand-off interval and a pairing wait
+    # polling interval, a hand-off interval and a pairing wait, at the end (more made than
+    # delivered) or at the start (one made before and delivered since)
     cfg = rig.imus[0].cfg
     in_flight = cfg.poll_periods + cfg.handoff_ms / 1000 * cfg.rate_hz + 2
-    assert 0 <= rig.chips[0].made[0x05] - made0 - (rig.count(1) - got0) <= in_flight
+    assert -in_flight <= rig.chips[0].made[0x05] - made0 - (rig.count(1) - got0) <= in_flight
     assert rig.chips[0].packets_lost == 0 and rig.imus[0].health().lost_samples == 0
 
 
